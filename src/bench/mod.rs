@@ -1,0 +1,3 @@
+//! The benchmark stage: measured figures (physics cost per configuration).
+
+pub mod physics;

@@ -1,0 +1,50 @@
+//! The control stage: trackers that turn a whole-body reference and the measured state into
+//! joint motor commands. A tracker reads only what a real G1 provides: joint positions and
+//! velocities, and the base pose and velocity from its state estimator.
+
+pub mod pd;
+
+pub use pd::{GravityFeedForward, PdTracker};
+
+pub use crate::motion::Reference;
+use crate::robot::Configuration;
+use nalgebra::Vector3;
+
+/// The measured robot state at one control tick.
+#[derive(Debug, Clone)]
+pub struct MeasuredState {
+    /// Simulated time (s).
+    pub time: f64,
+    /// Root pose and joint positions.
+    pub config: Configuration,
+    /// Root linear velocity at its origin, world frame (m/s).
+    pub base_lin_vel: Vector3<f64>,
+    /// Root angular velocity, world frame (rad/s).
+    pub base_ang_vel: Vector3<f64>,
+    /// Joint velocities (rad/s).
+    pub qd: Vec<f64>,
+}
+
+/// Per-joint motor commands for the inner (physics-rate) PD loop:
+/// `tau = clamp(kp (q - q_meas) + kd (qd - qd_meas) + tau_ff, ±effort)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointCommand {
+    /// Position targets (rad).
+    pub q: Vec<f64>,
+    /// Velocity targets (rad/s).
+    pub qd: Vec<f64>,
+    /// Proportional gains (N·m/rad).
+    pub kp: Vec<f64>,
+    /// Derivative gains (N·m·s/rad).
+    pub kd: Vec<f64>,
+    /// Feed-forward torques (N·m).
+    pub tau_ff: Vec<f64>,
+}
+
+/// Anything that turns a reference and a measurement into joint commands.
+pub trait Tracker {
+    /// A short name for reports.
+    fn name(&self) -> &str;
+    /// The command for this tick.
+    fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand;
+}

@@ -1,0 +1,163 @@
+//! The plain joint-PD tracker: per-joint gains from the actuator table, effort limits from
+//! the URDF, optional gravity-compensation feed-forward for the joints it is valid for.
+
+use super::{JointCommand, MeasuredState, Reference, Tracker};
+use crate::robot::{ActuatorTable, RobotModel};
+
+/// Which joints receive a gravity-compensation feed-forward torque.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum GravityFeedForward {
+    /// None.
+    Off,
+    /// Joints whose subtree hangs from them (waist, arms): the torque that holds that subtree
+    /// against gravity with the pelvis supported. Leg joints, which carry the body from below
+    /// through the ground, get none.
+    UpperBody,
+    /// Quasi-static inverse dynamics in double support: the joint torques that hold the
+    /// measured configuration still with both soles carrying the weight (minimum-norm sole
+    /// wrenches that balance the floating base), for every joint.
+    Stance,
+}
+
+/// Joint PD with optional gravity feed-forward.
+#[derive(Debug, Clone)]
+pub struct PdTracker {
+    model: RobotModel,
+    kp: Vec<f64>,
+    kd: Vec<f64>,
+    effort: Vec<f64>,
+    gravity_ff: GravityFeedForward,
+    ff_mask: Vec<bool>,
+    sole_links: Vec<usize>,
+    gravity: f64,
+}
+
+impl PdTracker {
+    /// A PD tracker with the actuator table's gains.
+    pub fn new(model: &RobotModel, table: &ActuatorTable, gravity_ff: GravityFeedForward) -> Self {
+        let ff_mask = model
+            .dof_joints
+            .iter()
+            .map(|&j| {
+                let n = &model.joints[j].name;
+                !(n.contains("hip") || n.contains("knee") || n.contains("ankle"))
+            })
+            .collect();
+        Self {
+            model: model.clone(),
+            kp: table.joints.iter().map(|j| j.kp).collect(),
+            kd: table.joints.iter().map(|j| j.kd).collect(),
+            effort: model
+                .dof_joints
+                .iter()
+                .map(|&j| model.joints[j].limits.effort)
+                .collect(),
+            gravity_ff,
+            ff_mask,
+            sole_links: [
+                crate::robot::g1_frames::LEFT_SOLE,
+                crate::robot::g1_frames::RIGHT_SOLE,
+            ]
+            .iter()
+            .filter_map(|n| model.link_index(n))
+            .collect(),
+            gravity: 9.81,
+        }
+    }
+
+    /// The gains in use (kp, kd).
+    pub fn gains(&self) -> (&[f64], &[f64]) {
+        (&self.kp, &self.kd)
+    }
+
+    /// Feed-forward torques for the measured configuration.
+    pub fn feed_forward(&self, measured: &MeasuredState) -> Vec<f64> {
+        let n = self.model.ndof();
+        match self.gravity_ff {
+            GravityFeedForward::Off => vec![0.0; n],
+            GravityFeedForward::Stance => self
+                .stance_torques(measured)
+                .unwrap_or_else(|| vec![0.0; n]),
+            GravityFeedForward::UpperBody => {
+                let fk = self.model.forward_kinematics(&measured.config);
+                let jc = self.model.com_jacobian(&fk);
+                let m = self.model.total_mass();
+                // generalized gravity force g(q) = -sum m_i J_i^T g_vec = M g J_com[z]^T
+                (0..n)
+                    .map(|d| {
+                        if self.ff_mask[d] {
+                            m * self.gravity * jc[(2, 6 + d)]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// `tau = g_j - J_cj^T f` with `f` the minimum-norm sole wrenches solving the base rows
+    /// `J_cb^T f = g_b` of the static equilibrium `g(q) = S^T tau + J_c^T f`.
+    fn stance_torques(&self, measured: &MeasuredState) -> Option<Vec<f64>> {
+        let model = &self.model;
+        let fk = model.forward_kinematics(&measured.config);
+        let jc = model.com_jacobian(&fk);
+        let m = model.total_mass();
+        let nv = model.nv();
+        let g = nalgebra::DVector::from_fn(nv, |i, _| m * self.gravity * jc[(2, i)]);
+        let soles: Vec<usize> = self.sole_links.iter().copied().collect();
+        if soles.is_empty() {
+            return None;
+        }
+        let mut jt = nalgebra::DMatrix::zeros(nv, 6 * soles.len());
+        for (k, &s) in soles.iter().enumerate() {
+            let j = model.frame_jacobian(&fk, s);
+            jt.view_mut((0, 6 * k), (nv, 6)).copy_from(&j.transpose());
+        }
+        let jb = jt.rows(0, 6).into_owned();
+        let f = jb
+            .svd(true, true)
+            .solve(&g.rows(0, 6).into_owned(), 1e-9)
+            .ok()?;
+        let tau = g.rows(6, nv - 6) - jt.rows(6, nv - 6) * f;
+        Some(tau.iter().copied().collect())
+    }
+
+    /// The torque the inner PD law applies at the measured state (clamped to effort), which
+    /// rapier does not report. Rapier's motors are implicit (they use the end-of-step
+    /// velocity), so this is the law evaluated at the start of the tick.
+    pub fn pd_torque(&self, cmd: &JointCommand, measured: &MeasuredState) -> Vec<f64> {
+        (0..cmd.q.len())
+            .map(|d| {
+                let t = cmd.kp[d] * (cmd.q[d] - measured.config.q[d])
+                    + cmd.kd[d] * (cmd.qd[d] - measured.qd[d])
+                    + cmd.tau_ff[d];
+                t.clamp(-self.effort[d], self.effort[d])
+            })
+            .collect()
+    }
+
+    /// Effort limits per dof (N·m).
+    pub fn effort(&self) -> &[f64] {
+        &self.effort
+    }
+}
+
+impl Tracker for PdTracker {
+    fn name(&self) -> &str {
+        "pd"
+    }
+
+    fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand {
+        JointCommand {
+            q: reference.config.q.clone(),
+            qd: reference.qd.clone(),
+            kp: self.kp.clone(),
+            kd: self.kd.clone(),
+            tau_ff: self.feed_forward(measured),
+        }
+    }
+}

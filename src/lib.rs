@@ -1,0 +1,14 @@
+#![warn(missing_docs)]
+//! wbumi: a simulation and evaluation harness for end-effector-conditioned humanoid
+//! whole-body motion generation (Whole-Body UMI) on the Unitree G1.
+//!
+//! Modules follow the data flow: [`robot`] → [`motion`] → [`control`] → [`sim`] → [`bench`].
+//! The paper's metrics live in the `wbumi-metrics` crate (`metrics/`).
+
+pub mod bench;
+pub mod control;
+pub mod motion;
+pub mod robot;
+pub mod sim;
+
+pub use wbumi_metrics as metrics;

@@ -1,0 +1,323 @@
+//! The `wbumi` command line: parses arguments and calls the library.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+
+use wbumi::bench::physics;
+use wbumi::control::{GravityFeedForward, PdTracker};
+use wbumi::motion::read_motion;
+use wbumi::robot::{self, ActuatorTable, RobotModel};
+use wbumi::sim::episode::{self, EpisodeOptions, EpisodeSummary};
+use wbumi::sim::SimConfig;
+
+#[derive(Parser)]
+#[command(
+    name = "wbumi",
+    version,
+    about = "Whole-Body UMI simulation and evaluation harness for the Unitree G1"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(clap::Args, Clone)]
+struct PhysicsArgs {
+    /// Physics preset: accurate (dt 0.002, 1 substep), fast (dt 0.005, 2), reference (dt 0.002, 4).
+    #[arg(long, default_value = "accurate")]
+    physics: String,
+    /// Override the physics step (s).
+    #[arg(long)]
+    dt: Option<f64>,
+    /// Override the solver substeps.
+    #[arg(long)]
+    substeps: Option<usize>,
+    /// Let robot links collide with each other.
+    #[arg(long)]
+    self_collision: bool,
+    /// Feed-forward for the PD tracker: stance (quasi-static inverse dynamics in double
+    /// support), upper-body (gravity of the waist and arm subtrees) or off.
+    #[arg(long, value_enum, default_value = "stance")]
+    gravity_ff: GravityFeedForward,
+    /// Print one JSON object instead of a summary.
+    #[arg(long)]
+    json: bool,
+}
+
+impl PhysicsArgs {
+    fn config(&self) -> Result<SimConfig> {
+        let mut c = SimConfig::preset(&self.physics).with_context(|| {
+            format!(
+                "--physics: unknown preset \"{}\" (accurate, fast, reference)",
+                self.physics
+            )
+        })?;
+        if let Some(dt) = self.dt {
+            c.dt = dt;
+            c.name = format!("{}-dt{dt}", c.name);
+        }
+        if let Some(s) = self.substeps {
+            c.substeps = s;
+            c.name = format!("{}-sub{s}", c.name);
+        }
+        c.self_collision = self.self_collision;
+        Ok(c)
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Print a robot model's mass, degrees of freedom and joint table.
+    Info {
+        /// URDF file (default: wbumi's G1).
+        #[arg(long)]
+        urdf: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Stand the G1 in its default pose under PD control and report stability.
+    Stand {
+        /// Simulated seconds.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        #[command(flatten)]
+        physics: PhysicsArgs,
+    },
+    /// PD-track a motion clip in physics from its first frame.
+    Replay {
+        /// Motion file (.csv G1 / BONES-SEED, or .npz).
+        #[arg(long)]
+        motion: PathBuf,
+        /// Frame rate for files that do not store it (G1 CSV default 30, BONES-SEED 120).
+        #[arg(long)]
+        fps: Option<f64>,
+        /// Limit the simulated seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+        #[command(flatten)]
+        physics: PhysicsArgs,
+    },
+    /// Time the physics of the standing G1 for every preset (and MuJoCo, if available).
+    BenchPhysics {
+        /// Simulated seconds per configuration.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// MuJoCo scene for the reference timing (needs python3 with `mujoco`).
+        #[arg(long)]
+        mujoco_scene: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn load_default() -> Result<(RobotModel, ActuatorTable)> {
+    robot::load_g1().context("loading wbumi's G1 model")
+}
+
+fn print_episode(what: &str, s: &EpisodeSummary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    println!(
+        "{what}: {} s simulated with {} (dt {}, {} substeps), tracker {}",
+        s.seconds, s.sim, s.dt, s.substeps, s.tracker
+    );
+    println!(
+        "  pelvis height {:.4} m at start, min {:.4}, max {:.4}; max deviation {:.2} cm, horizontal drift {:.2} cm",
+        s.pelvis_height_start_m,
+        s.pelvis_height_min_m,
+        s.pelvis_height_max_m,
+        s.pelvis_max_deviation_m * 100.0,
+        s.horizontal_drift_m * 100.0
+    );
+    println!(
+        "  max tilt {:.2} deg, joint tracking RMS {:.4} rad, torque/effort mean {:.3} max {:.3}",
+        s.max_tilt_deg, s.joint_rms_rad, s.mean_torque_ratio, s.max_torque_ratio
+    );
+    match (s.fell, s.fall_time_s) {
+        (true, Some(t)) => println!(
+            "  FELL at {t:.2} s{}",
+            s.error
+                .as_ref()
+                .map(|e| format!(" ({e})"))
+                .unwrap_or_default()
+        ),
+        _ => println!("  stayed up"),
+    }
+    println!(
+        "  wall {:.2} s, real-time factor {:.2}",
+        s.wall_s, s.real_time_factor
+    );
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Cmd::Info { urdf, json } => {
+            let model = match urdf {
+                Some(p) => RobotModel::from_urdf_file(&p)?,
+                None => load_default()?.0,
+            };
+            for w in &model.warnings {
+                eprintln!("warning: {w}");
+            }
+            if json {
+                let joints: Vec<_> = model
+                    .dof_joints
+                    .iter()
+                    .map(|&j| {
+                        let s = &model.joints[j];
+                        serde_json::json!({"name": s.name, "kind": s.kind, "limits": s.limits})
+                    })
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "name": model.name, "source": model.source, "total_mass_kg": model.total_mass(),
+                        "links": model.links.len(), "dof": model.ndof(), "joints": joints,
+                        "warnings": model.warnings.len(),
+                    })
+                );
+            } else {
+                println!("{} ({})", model.name, model.source.display());
+                println!(
+                    "  links {}, joints {}, dof {}, total mass {:.6} kg",
+                    model.links.len(),
+                    model.joints.len(),
+                    model.ndof(),
+                    model.total_mass()
+                );
+                println!(
+                    "  {:>3} {:<28} {:>9} {:>9} {:>8} {:>8}",
+                    "dof", "joint", "lower", "upper", "effort", "vel"
+                );
+                for (d, &j) in model.dof_joints.iter().enumerate() {
+                    let s = &model.joints[j];
+                    println!(
+                        "  {:>3} {:<28} {:>9.4} {:>9.4} {:>8.1} {:>8.1}",
+                        d,
+                        s.name,
+                        s.limits.lower,
+                        s.limits.upper,
+                        s.limits.effort,
+                        s.limits.velocity
+                    );
+                }
+                if !model.warnings.is_empty() {
+                    println!("  {} warnings (meshes are ignored)", model.warnings.len());
+                }
+            }
+        }
+        Cmd::Stand { seconds, physics } => {
+            let (model, table) = load_default()?;
+            let cfg = physics.config()?;
+            let mut tracker = PdTracker::new(&model, &table, physics.gravity_ff);
+            let opts = EpisodeOptions {
+                seconds,
+                ..Default::default()
+            };
+            let s = episode::stand(&model, &table, &cfg, &mut tracker, &opts)?;
+            print_episode("stand", &s, physics.json)?;
+        }
+        Cmd::Replay {
+            motion,
+            fps,
+            seconds,
+            physics,
+        } => {
+            let (model, table) = load_default()?;
+            let cfg = physics.config()?;
+            let clip = read_motion(&motion, fps)?;
+            let mut tracker = PdTracker::new(&model, &table, physics.gravity_ff);
+            let opts = EpisodeOptions {
+                seconds: seconds.unwrap_or(f64::INFINITY),
+                ..Default::default()
+            };
+            let (s, dz) = episode::replay(&model, &table, &cfg, &mut tracker, &clip, &opts)?;
+            if !physics.json {
+                println!("{}: {} frames at {} fps ({:.2} s); root shifted {:+.4} m to put the lowest sole on the ground", clip.name, clip.len(), clip.fps, clip.duration(), dz);
+            }
+            print_episode("replay", &s, physics.json)?;
+        }
+        Cmd::BenchPhysics {
+            seconds,
+            mujoco_scene,
+            json,
+        } => {
+            if !(seconds > 0.0) {
+                bail!("--seconds must be positive");
+            }
+            let (model, table) = load_default()?;
+            let mut rows = Vec::new();
+            for cfg in SimConfig::presets() {
+                rows.push(physics::bench_config(&model, &table, &cfg, seconds)?);
+            }
+            let mujoco = mujoco_scene.map(|scene| {
+                let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("bench/mujoco_step.py");
+                physics::mujoco_reference(&script, &scene, seconds)
+            });
+            if json {
+                let mj = match &mujoco {
+                    Some(Ok(f)) => serde_json::to_value(f)?,
+                    Some(Err(e)) => serde_json::json!({"error": e}),
+                    None => serde_json::Value::Null,
+                };
+                let ratios: Vec<_> = rows
+                    .iter()
+                    .map(|r| match &mujoco {
+                        Some(Ok(f)) => serde_json::json!(r.median_step_us / f.median_step_us),
+                        _ => serde_json::Value::Null,
+                    })
+                    .collect();
+                println!(
+                    "{}",
+                    serde_json::json!({"rows": rows, "mujoco": mj, "ratio_to_mujoco": ratios})
+                );
+            } else {
+                println!(
+                    "{:<10} {:>7} {:>4} {:>10} {:>10} {:>12} {:>8} {:>8} {:>8}",
+                    "config",
+                    "dt",
+                    "sub",
+                    "median us",
+                    "p90 us",
+                    "ms/sim-s",
+                    "RTF",
+                    "contacts",
+                    "standing"
+                );
+                for r in &rows {
+                    println!(
+                        "{:<10} {:>7} {:>4} {:>10.1} {:>10.1} {:>12.1} {:>8.2} {:>8} {:>8}",
+                        r.config,
+                        r.dt,
+                        r.substeps,
+                        r.median_step_us,
+                        r.p90_step_us,
+                        r.ms_per_sim_second,
+                        r.real_time_factor,
+                        r.contact_points,
+                        r.standing
+                    );
+                }
+                match &mujoco {
+                    Some(Ok(f)) => {
+                        println!("MuJoCo {} (dt {}): {:.1} us per step, {:.1} ms per sim-second", f.mujoco_version, f.dt, f.median_step_us, f.median_step_us / f.dt / 1e3);
+                        for r in &rows {
+                            println!("  {}: {:.1}x MuJoCo's time per step, {:.1}x per simulated second", r.config, r.median_step_us / f.median_step_us, (r.median_step_us / r.dt) / (f.median_step_us / f.dt));
+                        }
+                    }
+                    Some(Err(e)) => println!("MuJoCo reference not measured: {e}"),
+                    None => println!("MuJoCo reference: pass --mujoco-scene ../shared/reference/g1/holosoma/scene_g1_29dof_wbt_plane.xml"),
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,305 @@
+//! BeyondMimic / holosoma `.npz` motion files: `fps` (1), `joint_pos` (T x 36: root xyz,
+//! root quaternion **wxyz**, 29 joints), `joint_vel` (T x 35: root linear velocity, root
+//! angular velocity in the **world** frame, 29 joint velocities), and optionally
+//! `body_pos_w`, `body_quat_w` (wxyz), velocities, `joint_names`, `body_names`, and
+//! `object_pos_w` / `object_quat_w` for a manipulated object. Arrays wbumi does not
+//! interpret are kept in [`Motion::extras`] and written back unchanged.
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::path::Path;
+
+use nalgebra::{Quaternion, Vector3};
+
+use super::npy::{NpyArray, NpyData};
+use super::{write_atomic, Motion, MotionError, ObjectTrack};
+use crate::robot::{G1_DOF, G1_JOINT_NAMES};
+
+/// Reads all arrays of an npz archive.
+pub fn read_arrays(path: &Path) -> Result<BTreeMap<String, NpyArray>, MotionError> {
+    let file = std::fs::File::open(path).map_err(|source| MotionError::Io {
+        file: path.to_path_buf(),
+        source,
+    })?;
+    let field = |key: &str, message: String| MotionError::Field {
+        file: path.to_path_buf(),
+        key: key.to_string(),
+        message,
+    };
+    let mut zip = zip::ZipArchive::new(file)
+        .map_err(|e| field("archive", format!("not a zip/npz archive: {e}")))?;
+    let mut out = BTreeMap::new();
+    for i in 0..zip.len() {
+        let mut entry = zip
+            .by_index(i)
+            .map_err(|e| field("archive", format!("entry {i}: {e}")))?;
+        let name = entry
+            .name()
+            .map_err(|e| field("archive", format!("entry {i}: {e}")))?
+            .to_string();
+        let key = name.strip_suffix(".npy").unwrap_or(&name).to_string();
+        let mut bytes = Vec::with_capacity(entry.size() as usize);
+        entry
+            .read_to_end(&mut bytes)
+            .map_err(|e| field(&key, e.to_string()))?;
+        let arr = NpyArray::from_bytes(&bytes).map_err(|e| field(&key, e.to_string()))?;
+        out.insert(key, arr);
+    }
+    Ok(out)
+}
+
+/// Writes arrays as an npz archive (stored, like `numpy.savez`), atomically.
+pub fn write_arrays(path: &Path, arrays: &BTreeMap<String, NpyArray>) -> Result<(), MotionError> {
+    let field = |key: &str, message: String| MotionError::Field {
+        file: path.to_path_buf(),
+        key: key.to_string(),
+        message,
+    };
+    let mut buf = std::io::Cursor::new(Vec::new());
+    {
+        let mut zip = zip::ZipWriter::new(&mut buf);
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored)
+            .large_file(false);
+        for (key, arr) in arrays {
+            let bytes = arr.to_bytes().map_err(|e| field(key, e.to_string()))?;
+            zip.start_file(format!("{key}.npy"), opts)
+                .map_err(|e| field(key, e.to_string()))?;
+            zip.write_all(&bytes)
+                .map_err(|e| field(key, e.to_string()))?;
+        }
+        zip.finish().map_err(|e| field("archive", e.to_string()))?;
+    }
+    write_atomic(path, &buf.into_inner())
+}
+
+fn take_f64(
+    arrays: &mut BTreeMap<String, NpyArray>,
+    path: &Path,
+    key: &str,
+    cols: Option<u64>,
+) -> Result<Option<(Vec<u64>, Vec<f64>)>, MotionError> {
+    let Some(arr) = arrays.remove(key) else {
+        return Ok(None);
+    };
+    let v = arr.to_f64().ok_or_else(|| MotionError::Field {
+        file: path.to_path_buf(),
+        key: key.into(),
+        message: "expected a numeric array".into(),
+    })?;
+    if let Some(c) = cols {
+        if arr.shape.len() != 2 || arr.shape[1] != c {
+            return Err(MotionError::Field {
+                file: path.to_path_buf(),
+                key: key.into(),
+                message: format!("expected shape (T, {c}), got {:?}", arr.shape),
+            });
+        }
+    }
+    if let Some(bad) = v.iter().position(|x| !x.is_finite()) {
+        return Err(MotionError::Field {
+            file: path.to_path_buf(),
+            key: key.into(),
+            message: format!("element {bad} is not finite"),
+        });
+    }
+    Ok(Some((arr.shape, v)))
+}
+
+/// Reads a BeyondMimic / holosoma npz clip.
+pub fn read(path: &Path) -> Result<Motion, MotionError> {
+    let mut arrays = read_arrays(path)?;
+    let field = |key: &str, message: String| MotionError::Field {
+        file: path.to_path_buf(),
+        key: key.to_string(),
+        message,
+    };
+    let fps_arr = arrays
+        .get("fps")
+        .ok_or_else(|| field("fps", "missing".into()))?;
+    let fps = fps_arr
+        .to_f64()
+        .and_then(|v| v.first().copied())
+        .ok_or_else(|| field("fps", "expected one number".into()))?;
+    if !(fps > 0.0 && fps.is_finite()) {
+        return Err(field("fps", format!("must be positive, got {fps}")));
+    }
+    if let Some(names) = arrays.get("joint_names").and_then(|a| a.strings()) {
+        let expected: Vec<&str> = G1_JOINT_NAMES.to_vec();
+        let got: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
+        if got != expected {
+            return Err(field(
+                "joint_names",
+                format!("expected the 29 G1 joints in Unitree order, got {got:?}"),
+            ));
+        }
+    }
+    let (_, jp) = take_f64(&mut arrays, path, "joint_pos", Some(7 + G1_DOF as u64))?
+        .ok_or_else(|| field("joint_pos", "missing".into()))?;
+    let n = jp.len() / (7 + G1_DOF);
+    if n == 0 {
+        return Err(field("joint_pos", "has no frames".into()));
+    }
+    let mut m = Motion {
+        name: path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("motion")
+            .to_string(),
+        category: None,
+        source: format!("npz:{}", path.display()),
+        fps,
+        root_pos: Vec::with_capacity(n),
+        root_quat: Vec::with_capacity(n),
+        joint_pos: Vec::with_capacity(n),
+        objects: Vec::new(),
+        extras: BTreeMap::new(),
+    };
+    for k in 0..n {
+        let r = &jp[k * 36..(k + 1) * 36];
+        m.root_pos.push(Vector3::new(r[0], r[1], r[2]));
+        let q = Quaternion::new(r[3], r[4], r[5], r[6]);
+        if (q.norm() - 1.0).abs() > super::QUAT_NORM_TOL {
+            return Err(field(
+                "joint_pos",
+                format!(
+                    "frame {k}: root quaternion (wxyz, columns 3-6) has norm {}",
+                    q.norm()
+                ),
+            ));
+        }
+        m.root_quat.push(q);
+        let mut j = [0.0; G1_DOF];
+        j.copy_from_slice(&r[7..]);
+        m.joint_pos.push(j);
+    }
+    if arrays.contains_key("object_pos_w") {
+        let (_, pos) = take_f64(&mut arrays, path, "object_pos_w", Some(3))?.expect("present");
+        let (_, quat) = take_f64(&mut arrays, path, "object_quat_w", Some(4))?
+            .ok_or_else(|| field("object_quat_w", "missing beside object_pos_w".into()))?;
+        if pos.len() / 3 != n || quat.len() / 4 != n {
+            return Err(field(
+                "object_pos_w",
+                format!("expected {n} frames like joint_pos"),
+            ));
+        }
+        m.objects.push(ObjectTrack {
+            name: "object".into(),
+            pos: pos
+                .chunks(3)
+                .map(|c| Vector3::new(c[0], c[1], c[2]))
+                .collect(),
+            quat: quat
+                .chunks(4)
+                .map(|c| Quaternion::new(c[0], c[1], c[2], c[3]))
+                .collect(),
+        });
+    }
+    // Everything else (fps included, to keep its dtype) travels untouched.
+    m.extras = arrays;
+    m.validate()?;
+    Ok(m)
+}
+
+/// Writes a clip as npz: `joint_pos` (and object tracks) from the motion, every extra array
+/// as it was read. A motion without an `fps` extra gets one (`i8` if whole, else `f8`).
+pub fn write(m: &Motion, path: &Path) -> Result<(), MotionError> {
+    m.validate()?;
+    let mut arrays = m.extras.clone();
+    let fps_matches = arrays
+        .get("fps")
+        .and_then(|a| a.to_f64())
+        .and_then(|v| v.first().copied())
+        == Some(m.fps);
+    if !fps_matches {
+        let data = if m.fps.fract() == 0.0 {
+            NpyData::I64(vec![m.fps as i64])
+        } else {
+            NpyData::F64(vec![m.fps])
+        };
+        arrays.insert(
+            "fps".into(),
+            NpyArray {
+                shape: vec![1],
+                data,
+            },
+        );
+    }
+    let n = m.len();
+    let mut jp = Vec::with_capacity(n * 36);
+    for k in 0..n {
+        let p = m.root_pos[k];
+        let q = m.root_quat[k];
+        jp.extend_from_slice(&[p.x, p.y, p.z, q.w, q.i, q.j, q.k]);
+        jp.extend_from_slice(&m.joint_pos[k]);
+    }
+    arrays.insert("joint_pos".into(), NpyArray::f64(vec![n as u64, 36], jp));
+    if let Some(o) = m.objects.first() {
+        let pos: Vec<f64> = o.pos.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+        let quat: Vec<f64> = o.quat.iter().flat_map(|q| [q.w, q.i, q.j, q.k]).collect();
+        arrays.insert("object_pos_w".into(), NpyArray::f64(vec![n as u64, 3], pos));
+        arrays.insert(
+            "object_quat_w".into(),
+            NpyArray::f64(vec![n as u64, 4], quat),
+        );
+    }
+    write_arrays(path, &arrays)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::synthetic_motion;
+
+    #[test]
+    fn npz_round_trip_is_bit_exact() {
+        let dir = std::env::temp_dir().join(format!("wbumi-npz-{}", std::process::id()));
+        let path = dir.join("clip.npz");
+        let mut m = synthetic_motion(40, 50.0);
+        m.name = "clip".into();
+        m.source = format!("npz:{}", path.display());
+        write(&m, &path).unwrap();
+        let back = read(&path).unwrap();
+        assert_eq!(back.root_pos, m.root_pos);
+        assert_eq!(back.root_quat, m.root_quat);
+        assert_eq!(back.joint_pos, m.joint_pos);
+        assert_eq!(back.fps, 50.0);
+        let path2 = dir.join("clip2.npz");
+        write(&back, &path2).unwrap();
+        let again = read(&path2).unwrap();
+        assert_eq!(again.extras, back.extras);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn missing_or_bad_arrays_name_the_key() {
+        let dir = std::env::temp_dir().join(format!("wbumi-npzbad-{}", std::process::id()));
+        let path = dir.join("bad.npz");
+        let mut arrays = BTreeMap::new();
+        arrays.insert(
+            "fps".to_string(),
+            NpyArray {
+                shape: vec![1],
+                data: NpyData::I64(vec![30]),
+            },
+        );
+        arrays.insert(
+            "joint_pos".to_string(),
+            NpyArray::f64(vec![2, 5], vec![0.0; 10]),
+        );
+        write_arrays(&path, &arrays).unwrap();
+        let e = read(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("bad.npz: joint_pos: expected shape (T, 36)"),
+            "{e}"
+        );
+        arrays.remove("joint_pos");
+        write_arrays(&path, &arrays).unwrap();
+        let e = read(&path).unwrap_err().to_string();
+        assert!(e.contains("joint_pos: missing"), "{e}");
+        std::fs::write(&path, b"not a zip").unwrap();
+        let e = read(&path).unwrap_err().to_string();
+        assert!(e.contains("archive"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

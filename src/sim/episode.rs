@@ -1,0 +1,370 @@
+//! Episodes: a tracker following a reference in physics, with the figures that say whether
+//! the robot stayed up (pelvis height, drift, tilt, tracking error, torques, fall time).
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use super::{RobotSim, SimConfig, SimError};
+use crate::control::{PdTracker, Tracker};
+use crate::motion::{Motion, Reference};
+use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
+
+/// The fall criterion of every wbumi report: pelvis below this height (m) ...
+pub const FALL_PELVIS_HEIGHT_M: f64 = 0.5;
+/// ... or base tilt above this angle (deg).
+pub const FALL_TILT_DEG: f64 = 45.0;
+/// For references that themselves go lower (a pick from the floor), the height threshold
+/// becomes the reference pelvis height minus this margin (m), and the tilt is measured from
+/// the reference pelvis orientation. For an upright reference this is the plain criterion.
+pub const FALL_MARGIN_BELOW_REFERENCE_M: f64 = 0.2;
+
+/// Whether a measured base counts as fallen against the reference base (see the constants).
+pub fn has_fallen(base: &Isometry3<f64>, reference: &Isometry3<f64>) -> bool {
+    let z = base.translation.vector.z;
+    let z_limit =
+        FALL_PELVIS_HEIGHT_M.min(reference.translation.vector.z - FALL_MARGIN_BELOW_REFERENCE_M);
+    let a = base.rotation * Vector3::z();
+    let b = reference.rotation * Vector3::z();
+    let rel_tilt = a.dot(&b).clamp(-1.0, 1.0).acos().to_degrees();
+    z < z_limit || rel_tilt > FALL_TILT_DEG
+}
+
+/// Settings of an episode.
+#[derive(Debug, Clone)]
+pub struct EpisodeOptions {
+    /// Control rate (Hz); the physics rate must be a whole multiple of it.
+    pub control_hz: f64,
+    /// Simulated duration (s).
+    pub seconds: f64,
+    /// Stop at the first fall (the figures then cover the time before it).
+    pub stop_at_fall: bool,
+}
+
+impl Default for EpisodeOptions {
+    fn default() -> Self {
+        Self {
+            control_hz: 50.0,
+            seconds: 10.0,
+            stop_at_fall: true,
+        }
+    }
+}
+
+/// What an episode measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EpisodeSummary {
+    /// Physics preset name.
+    pub sim: String,
+    /// Physics step (s).
+    pub dt: f64,
+    /// Solver substeps.
+    pub substeps: usize,
+    /// Tracker name.
+    pub tracker: String,
+    /// Simulated seconds actually run.
+    pub seconds: f64,
+    /// Physics steps run.
+    pub steps: u64,
+    /// Pelvis height at the start (m).
+    pub pelvis_height_start_m: f64,
+    /// Lowest pelvis height (m).
+    pub pelvis_height_min_m: f64,
+    /// Highest pelvis height (m).
+    pub pelvis_height_max_m: f64,
+    /// Largest 3-D distance of the pelvis from its start (m) (stand) or from the reference
+    /// root (replay).
+    pub pelvis_max_deviation_m: f64,
+    /// Largest horizontal distance of the pelvis from its start (stand) or from the
+    /// reference root (replay) (m).
+    pub horizontal_drift_m: f64,
+    /// Largest base tilt (angle between the pelvis z axis and world z), degrees.
+    pub max_tilt_deg: f64,
+    /// RMS of joint position error against the reference over ticks and joints (rad).
+    pub joint_rms_rad: f64,
+    /// Whether the robot fell (pelvis < 0.5 m or tilt > 45 deg; relative to the reference
+    /// where it goes lower, see [`has_fallen`]).
+    pub fell: bool,
+    /// Time of the fall (s).
+    pub fall_time_s: Option<f64>,
+    /// Mean |PD torque| / effort limit over ticks and joints.
+    pub mean_torque_ratio: f64,
+    /// Largest |PD torque| / effort limit.
+    pub max_torque_ratio: f64,
+    /// Set when physics diverged; the episode is then failed.
+    pub error: Option<String>,
+    /// Wall time of the physics and control loop (s).
+    pub wall_s: f64,
+    /// Real-time factor: simulated seconds per wall second.
+    pub real_time_factor: f64,
+}
+
+/// The root height that puts the lowest sole of `cfg` on the ground (z = 0).
+pub fn ground_height_offset(model: &RobotModel, cfg: &Configuration) -> f64 {
+    let fk = model.forward_kinematics(cfg);
+    let mut lowest = f64::INFINITY;
+    for name in [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE] {
+        if let Some(i) = model.link_index(name) {
+            // the sole plane's corners (the contact spheres' extent)
+            for (x, y) in [
+                (-0.085, -0.03),
+                (-0.085, 0.03),
+                (0.085, -0.03),
+                (0.085, 0.03),
+            ] {
+                let p = fk.poses[i] * nalgebra::Point3::new(x, y, 0.0);
+                lowest = lowest.min(p.z);
+            }
+        }
+    }
+    if lowest.is_finite() {
+        -lowest
+    } else {
+        0.0
+    }
+}
+
+/// Horizontal offset (x, m) of the centre of mass from the midpoint of the two ankle links.
+fn com_ahead_of_ankles(model: &RobotModel, cfg: &Configuration) -> f64 {
+    let fk = model.forward_kinematics(cfg);
+    let com = model.center_of_mass(&fk);
+    let mut ankle_x = 0.0;
+    let mut n = 0.0;
+    for name in [g1_frames::LEFT_ANKLE, g1_frames::RIGHT_ANKLE] {
+        if let Some(i) = model.link_index(name) {
+            ankle_x += fk.poses[i].translation.vector.x;
+            n += 1.0;
+        }
+    }
+    if n > 0.0 {
+        com.x - ankle_x / n
+    } else {
+        0.0
+    }
+}
+
+/// The default standing configuration: the actuator table's pose, soles on the ground, with
+/// the ankle and hip pitch angles shifted by the same amount in opposite directions (feet
+/// flat, pelvis upright) until the centre of mass is above the ankle axes, so that the
+/// ankles carry no static torque and PD alone holds the pose without a lean.
+pub fn standing_configuration(model: &RobotModel, table: &ActuatorTable) -> Configuration {
+    let mut cfg = Configuration {
+        base: Isometry3::identity(),
+        q: table.stand_pose(),
+    };
+    let pitch = |side: &str, joint: &str| model.dof_index(&format!("{side}_{joint}_pitch_joint"));
+    let dofs: Vec<(usize, usize)> = ["left", "right"]
+        .iter()
+        .filter_map(|s| Some((pitch(s, "ankle")?, pitch(s, "hip")?)))
+        .collect();
+    if !dofs.is_empty() {
+        let shifted = |delta: f64| {
+            let mut c = cfg.clone();
+            for &(a, h) in &dofs {
+                c.q[a] += delta;
+                c.q[h] -= delta;
+            }
+            c
+        };
+        // secant iterations on the CoM's horizontal offset from the ankles
+        let (mut d0, mut d1) = (0.0, 0.02);
+        let (mut f0, mut f1) = (
+            com_ahead_of_ankles(model, &shifted(d0)),
+            com_ahead_of_ankles(model, &shifted(d1)),
+        );
+        for _ in 0..20 {
+            if (f1 - f0).abs() < 1e-15 || f1.abs() < 1e-9 {
+                break;
+            }
+            let d2 = d1 - f1 * (d1 - d0) / (f1 - f0);
+            d0 = d1;
+            f0 = f1;
+            d1 = d2.clamp(-0.3, 0.3);
+            f1 = com_ahead_of_ankles(model, &shifted(d1));
+        }
+        if f1.abs() < 1e-6 {
+            cfg = shifted(d1);
+        }
+    }
+    let dz = ground_height_offset(model, &cfg);
+    cfg.base = Isometry3::from_parts(Translation3::new(0.0, 0.0, dz), UnitQuaternion::identity());
+    cfg
+}
+
+fn tilt_deg(base: &Isometry3<f64>) -> f64 {
+    let z = base.rotation * Vector3::z();
+    z.z.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// Runs a tracker against `reference(t)` from `initial`. A physics blow-up ends the episode
+/// with `error` set (and `fell`), never a panic.
+pub fn run_episode(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    sim_config: &SimConfig,
+    tracker: &mut PdTracker,
+    initial: &Configuration,
+    reference: &dyn Fn(f64) -> Reference,
+    follow_root: bool,
+    opts: &EpisodeOptions,
+) -> Result<EpisodeSummary, SimError> {
+    let ratio = 1.0 / (opts.control_hz * sim_config.dt);
+    let steps_per_tick = ratio.round() as usize;
+    if steps_per_tick == 0 || (ratio - steps_per_tick as f64).abs() > 1e-6 {
+        return Err(SimError::Config {
+            field: "dt",
+            message: format!(
+                "the physics step {} s must divide the control period 1/{} s",
+                sim_config.dt, opts.control_hz
+            ),
+        });
+    }
+    let mut sim = RobotSim::new(model, table, sim_config, initial)?;
+    let start = sim.measure().config.base.translation.vector;
+    let ticks = (opts.seconds * opts.control_hz).round() as usize;
+    let mut s = EpisodeSummary {
+        sim: sim_config.name.clone(),
+        dt: sim_config.dt,
+        substeps: sim_config.substeps,
+        tracker: tracker.name().to_string(),
+        seconds: 0.0,
+        steps: 0,
+        pelvis_height_start_m: start.z,
+        pelvis_height_min_m: start.z,
+        pelvis_height_max_m: start.z,
+        pelvis_max_deviation_m: 0.0,
+        horizontal_drift_m: 0.0,
+        max_tilt_deg: 0.0,
+        joint_rms_rad: 0.0,
+        fell: false,
+        fall_time_s: None,
+        mean_torque_ratio: 0.0,
+        max_torque_ratio: 0.0,
+        error: None,
+        wall_s: 0.0,
+        real_time_factor: 0.0,
+    };
+    let mut sq_err = 0.0;
+    let mut n_err = 0usize;
+    let mut torque_sum = 0.0;
+    let effort = tracker.effort().to_vec();
+    let clock = Instant::now();
+    'ticks: for tick in 0..ticks {
+        let t = tick as f64 / opts.control_hz;
+        let measured = sim.measure();
+        let r = reference(t);
+        for (q, qr) in measured.config.q.iter().zip(&r.config.q) {
+            sq_err += (q - qr).powi(2);
+            n_err += 1;
+        }
+        let cmd = tracker.command(&r, &measured);
+        for (d, tau) in tracker.pd_torque(&cmd, &measured).iter().enumerate() {
+            if effort[d] > 0.0 {
+                let ratio = tau.abs() / effort[d];
+                torque_sum += ratio;
+                s.max_torque_ratio = s.max_torque_ratio.max(ratio);
+            }
+        }
+        sim.apply_command(&cmd);
+        for _ in 0..steps_per_tick {
+            if let Err(e) = sim.step() {
+                s.error = Some(e.to_string());
+                s.fell = true;
+                s.fall_time_s.get_or_insert(sim.time());
+                break 'ticks;
+            }
+        }
+        let base = sim.measure().config.base;
+        let p = base.translation.vector;
+        let ref_base = reference(t + 1.0 / opts.control_hz).config.base;
+        let anchor = if follow_root {
+            ref_base.translation.vector
+        } else {
+            start
+        };
+        let d = p - anchor;
+        s.pelvis_height_min_m = s.pelvis_height_min_m.min(p.z);
+        s.pelvis_height_max_m = s.pelvis_height_max_m.max(p.z);
+        s.pelvis_max_deviation_m = s.pelvis_max_deviation_m.max(d.norm());
+        s.horizontal_drift_m = s.horizontal_drift_m.max(d.xy().norm());
+        let tilt = tilt_deg(&base);
+        s.max_tilt_deg = s.max_tilt_deg.max(tilt);
+        if !s.fell && has_fallen(&base, &ref_base) {
+            s.fell = true;
+            s.fall_time_s = Some(sim.time());
+            if opts.stop_at_fall {
+                break;
+            }
+        }
+    }
+    s.wall_s = clock.elapsed().as_secs_f64();
+    s.seconds = sim.time();
+    s.steps = (s.seconds / sim_config.dt).round() as u64;
+    s.real_time_factor = if s.wall_s > 0.0 {
+        s.seconds / s.wall_s
+    } else {
+        0.0
+    };
+    s.joint_rms_rad = if n_err > 0 {
+        (sq_err / n_err as f64).sqrt()
+    } else {
+        0.0
+    };
+    s.mean_torque_ratio = if n_err > 0 {
+        torque_sum / n_err as f64
+    } else {
+        0.0
+    };
+    Ok(s)
+}
+
+/// Stands the robot in its default pose for `opts.seconds` with a PD tracker.
+pub fn stand(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    sim_config: &SimConfig,
+    tracker: &mut PdTracker,
+    opts: &EpisodeOptions,
+) -> Result<EpisodeSummary, SimError> {
+    let initial = standing_configuration(model, table);
+    let target = Reference {
+        config: initial.clone(),
+        qd: vec![0.0; model.ndof()],
+    };
+    run_episode(
+        model,
+        table,
+        sim_config,
+        tracker,
+        &initial,
+        &|_| target.clone(),
+        false,
+        opts,
+    )
+}
+
+/// PD-tracks a clip from its first frame (root lifted or lowered so the lowest sole touches
+/// the ground; the offset is applied to the whole reference).
+pub fn replay(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    sim_config: &SimConfig,
+    tracker: &mut PdTracker,
+    motion: &Motion,
+    opts: &EpisodeOptions,
+) -> Result<(EpisodeSummary, f64), SimError> {
+    let mut initial = motion.frame(0);
+    let dz = ground_height_offset(model, &initial);
+    initial.base.translation.vector.z += dz;
+    let reference = |t: f64| {
+        let mut r = motion.reference(t);
+        r.config.base.translation.vector.z += dz;
+        r
+    };
+    let mut o = opts.clone();
+    o.seconds = o.seconds.min(motion.duration());
+    let s = run_episode(
+        model, table, sim_config, tracker, &initial, &reference, true, &o,
+    )?;
+    Ok((s, dz))
+}

@@ -1,0 +1,628 @@
+//! The physics stage: the robot as a rapier reduced-coordinate multibody on a ground plane.
+//!
+//! Fixed links are merged into their moving ancestor (mass, centre of mass and inertia
+//! combined with the parallel-axis theorem), the URDF inertials are used as given (collider
+//! density 0), gravity is -Z, bodies never sleep. Joint PD runs inside rapier's implicit
+//! motors (`ForceBased`, so gains are in N·m/rad) at the physics rate; the controller updates
+//! targets at its own rate through [`RobotSim::apply_command`].
+
+pub mod episode;
+
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use rapier3d::math::{Pose, Rotation, Vector};
+use rapier3d::prelude::*;
+
+use crate::control::{JointCommand, MeasuredState};
+use crate::robot::{ActuatorTable, Configuration, Geometry, JointKind, RobotModel};
+
+/// Errors from building or stepping a simulation.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The model cannot be simulated as given.
+    #[error("{model}: {element}: {message}")]
+    Model {
+        /// The model's source file.
+        model: String,
+        /// The offending element.
+        element: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The simulation state became non-finite or exploded.
+    #[error("physics diverged at t = {time:.3} s: {what}")]
+    Diverged {
+        /// Simulated time of the failure (s).
+        time: f64,
+        /// What was found.
+        what: String,
+    },
+    /// A configuration setting is out of range.
+    #[error("simulation setting {field}: {message}")]
+    Config {
+        /// The field.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Physics settings. `substeps` is rapier's `num_solver_iterations` (its TGS-soft solver
+/// substeps the whole step that many times, rebuilding the multibody mass matrix each time).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SimConfig {
+    /// A short name for reports.
+    pub name: String,
+    /// Physics time step (s).
+    pub dt: f64,
+    /// Solver substeps per step.
+    pub substeps: usize,
+    /// Internal PGS iterations per substep.
+    pub pgs_iterations: usize,
+    /// Coulomb friction of robot and ground colliders.
+    pub friction: f64,
+    /// Whether links of the robot collide with each other (adjacent links never do).
+    pub self_collision: bool,
+    /// Gravity magnitude along -Z (m/s²).
+    pub gravity: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self::accurate()
+    }
+}
+
+impl SimConfig {
+    /// The default: 500 Hz physics, one substep of 2 ms.
+    pub fn accurate() -> Self {
+        Self {
+            name: "accurate".into(),
+            dt: 0.002,
+            substeps: 1,
+            pgs_iterations: 1,
+            friction: 1.0,
+            self_collision: false,
+            gravity: 9.81,
+        }
+    }
+
+    /// The fast mode: 200 Hz physics with two substeps of 2.5 ms (the longest substep
+    /// measured stable for the G1 with stiff PD; 3 ms and longer substeps fall): about 24%
+    /// less wall time per simulated second than `accurate`.
+    pub fn fast() -> Self {
+        Self {
+            name: "fast".into(),
+            dt: 0.005,
+            substeps: 2,
+            ..Self::accurate()
+        }
+    }
+
+    /// A reference-quality setting: 500 Hz with four substeps (the notes' first measured
+    /// configuration; about four times the cost of `accurate`).
+    pub fn reference() -> Self {
+        Self {
+            name: "reference".into(),
+            substeps: 4,
+            ..Self::accurate()
+        }
+    }
+
+    /// Looks a preset up by name (`accurate`, `fast`, `reference`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "accurate" | "default" => Some(Self::accurate()),
+            "fast" => Some(Self::fast()),
+            "reference" => Some(Self::reference()),
+            _ => None,
+        }
+    }
+
+    /// All presets, for benchmarks.
+    pub fn presets() -> Vec<Self> {
+        vec![Self::accurate(), Self::fast(), Self::reference()]
+    }
+
+    fn validate(&self) -> Result<(), SimError> {
+        let bad = |field, message: String| Err(SimError::Config { field, message });
+        if !(self.dt > 0.0 && self.dt <= 0.02) {
+            return bad("dt", format!("must be in (0, 0.02] s, got {}", self.dt));
+        }
+        if self.substeps == 0 || self.substeps > 64 {
+            return bad("substeps", format!("must be 1..=64, got {}", self.substeps));
+        }
+        if self.pgs_iterations == 0 || self.pgs_iterations > 64 {
+            return bad(
+                "pgs_iterations",
+                format!("must be 1..=64, got {}", self.pgs_iterations),
+            );
+        }
+        if !(self.friction >= 0.0 && self.friction.is_finite()) {
+            return bad("friction", format!("must be >= 0, got {}", self.friction));
+        }
+        if !self.gravity.is_finite() {
+            return bad("gravity", "must be finite".into());
+        }
+        Ok(())
+    }
+}
+
+fn to_pose(iso: &Isometry3<f64>) -> Pose {
+    let t = iso.translation.vector;
+    let q = iso.rotation.quaternion().coords; // i j k w
+    Pose::from_parts(
+        Vector::new(t.x as f32, t.y as f32, t.z as f32),
+        Rotation::from_xyzw(q[0] as f32, q[1] as f32, q[2] as f32, q[3] as f32).normalize(),
+    )
+}
+
+fn from_pose(p: &Pose) -> Isometry3<f64> {
+    let t = p.translation;
+    let r = p.rotation;
+    Isometry3::from_parts(
+        Translation3::new(t.x as f64, t.y as f64, t.z as f64),
+        UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
+            r.w as f64, r.x as f64, r.y as f64, r.z as f64,
+        )),
+    )
+}
+
+fn to_vec(v: &Vector3<f64>) -> Vector {
+    Vector::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+fn from_vec(v: Vector) -> Vector3<f64> {
+    Vector3::new(v.x as f64, v.y as f64, v.z as f64)
+}
+
+/// One moving body of the simulation: a link with a degree of freedom (or the root) plus the
+/// fixed links merged into it.
+#[derive(Debug, Clone)]
+struct SimBody {
+    handle: RigidBodyHandle,
+    /// The link whose frame is the body frame.
+    link: usize,
+}
+
+/// The robot in a rapier world with a ground plane.
+pub struct RobotSim {
+    world: PhysicsWorld,
+    config: SimConfig,
+    bodies: Vec<SimBody>,
+    /// For each model link: (body index, pose of the link in the body frame).
+    link_body: Vec<(usize, Isometry3<f64>)>,
+    /// For each dof: the multibody joint handle of its link.
+    dof_handles: Vec<MultibodyJointHandle>,
+    /// Effort limit per dof (N·m).
+    effort: Vec<f64>,
+    /// The motor axis of each dof (AngX for revolute joints, LinX for prismatic).
+    dof_axis: Vec<JointAxis>,
+    ground: ColliderHandle,
+    time: f64,
+    steps: u64,
+}
+
+impl RobotSim {
+    /// Builds the world with the robot standing in `initial` (zero velocity).
+    pub fn new(
+        model: &RobotModel,
+        actuators: &ActuatorTable,
+        config: &SimConfig,
+        initial: &Configuration,
+    ) -> Result<Self, SimError> {
+        config.validate()?;
+        let model_err = |element: String, message: String| SimError::Model {
+            model: model.source.display().to_string(),
+            element,
+            message,
+        };
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -(config.gravity as f32));
+        world.integration_parameters.dt = config.dt as f32;
+        world.integration_parameters.num_solver_iterations = config.substeps;
+        world.integration_parameters.num_internal_pgs_iterations = config.pgs_iterations;
+
+        // Which body each link belongs to.
+        let mut link_body: Vec<(usize, Isometry3<f64>)> = Vec::with_capacity(model.links.len());
+        let mut body_links: Vec<usize> = Vec::new();
+        for (i, link) in model.links.iter().enumerate() {
+            match link.parent_joint {
+                Some(j) if model.joints[j].kind == JointKind::Fixed => {
+                    let joint = &model.joints[j];
+                    let (b, off) = link_body[joint.parent_link];
+                    link_body.push((b, off * joint.origin));
+                }
+                _ => {
+                    link_body.push((body_links.len(), Isometry3::identity()));
+                    body_links.push(i);
+                }
+            }
+        }
+        // Merged mass properties per body, in the body frame.
+        let mut masses = vec![0.0f64; body_links.len()];
+        let mut first = vec![Vector3::zeros(); body_links.len()];
+        for (i, link) in model.links.iter().enumerate() {
+            let (b, off) = &link_body[i];
+            masses[*b] += link.mass;
+            first[*b] += (off * nalgebra::Point3::from(link.com)).coords * link.mass;
+        }
+        let coms: Vec<Vector3<f64>> = first
+            .iter()
+            .zip(&masses)
+            .map(|(f, &m)| if m > 0.0 { f / m } else { Vector3::zeros() })
+            .collect();
+        let mut inertias = vec![Matrix3::zeros(); body_links.len()];
+        for (i, link) in model.links.iter().enumerate() {
+            let (b, off) = &link_body[i];
+            let r = off.rotation.to_rotation_matrix();
+            let c = (off * nalgebra::Point3::from(link.com)).coords - coms[*b];
+            inertias[*b] += r.matrix() * link.inertia * r.matrix().transpose()
+                + link.mass * (Matrix3::identity() * c.dot(&c) - c * c.transpose());
+        }
+        for (b, &l) in body_links.iter().enumerate() {
+            if !(masses[b] > 0.0) {
+                return Err(model_err(
+                    format!("link \"{}\"", model.links[l].name),
+                    "a moving link (with its merged fixed children) needs a positive mass".into(),
+                ));
+            }
+        }
+
+        // Initial link poses from our own kinematics.
+        let fk = model.forward_kinematics(initial);
+        let mut bodies = Vec::with_capacity(body_links.len());
+        for (b, &l) in body_links.iter().enumerate() {
+            let it = inertias[b];
+            let mat = rapier3d::math::Matrix::from_cols_array(&[
+                it[(0, 0)] as f32,
+                it[(1, 0)] as f32,
+                it[(2, 0)] as f32,
+                it[(0, 1)] as f32,
+                it[(1, 1)] as f32,
+                it[(2, 1)] as f32,
+                it[(0, 2)] as f32,
+                it[(1, 2)] as f32,
+                it[(2, 2)] as f32,
+            ]);
+            let mprops =
+                MassProperties::with_inertia_matrix(to_vec(&coms[b]), masses[b] as f32, mat);
+            let rb = RigidBodyBuilder::dynamic()
+                .pose(to_pose(&fk.poses[l]))
+                .can_sleep(false)
+                .additional_mass_properties(mprops)
+                .build();
+            let handle = world.bodies.insert(rb);
+            bodies.push(SimBody { handle, link: l });
+        }
+        // Colliders.
+        for (i, link) in model.links.iter().enumerate() {
+            let (b, off) = link_body[i];
+            for shape in &link.collisions {
+                let builder = match &shape.geometry {
+                    Geometry::Box { half_extents: h } => {
+                        ColliderBuilder::cuboid(h.x as f32, h.y as f32, h.z as f32)
+                    }
+                    Geometry::Sphere { radius } => ColliderBuilder::ball(*radius as f32),
+                    // rapier's cylinder is along +Y; URDF's along +Z: rotated in `local` below.
+                    Geometry::Cylinder { radius, length } => {
+                        ColliderBuilder::cylinder((*length * 0.5) as f32, *radius as f32)
+                    }
+                    Geometry::Capsule { radius, length } => {
+                        ColliderBuilder::capsule_z((*length * 0.5) as f32, *radius as f32)
+                    }
+                    Geometry::Mesh { .. } => continue,
+                };
+                let mut local = off * shape.origin;
+                if matches!(shape.geometry, Geometry::Cylinder { .. }) {
+                    local *= UnitQuaternion::from_axis_angle(
+                        &Vector3::x_axis(),
+                        std::f64::consts::FRAC_PI_2,
+                    );
+                }
+                let collider = builder
+                    .position(to_pose(&local))
+                    .density(0.0)
+                    .friction(config.friction as f32)
+                    .build();
+                world
+                    .colliders
+                    .insert_with_parent(collider, bodies[b].handle, &mut world.bodies);
+            }
+        }
+        // Ground: a 200 m x 200 m slab whose top face is z = 0.
+        let ground_body = world.bodies.insert(
+            RigidBodyBuilder::fixed()
+                .translation(Vector::new(0.0, 0.0, -0.5))
+                .build(),
+        );
+        let ground = world.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(100.0, 100.0, 0.5)
+                .friction(config.friction as f32)
+                .build(),
+            ground_body,
+            &mut world.bodies,
+        );
+
+        // Multibody joints, parents before children.
+        let mut dof_handles = vec![None; model.ndof()];
+        for (b, &l) in body_links.iter().enumerate() {
+            let Some(j) = model.links[l].parent_joint else {
+                continue;
+            };
+            let joint = &model.joints[j];
+            let (pb, poff) = link_body[joint.parent_link];
+            let basis = GenericJoint::complete_ang_frame(to_vec(&joint.axis.into_inner()));
+            let basis = Pose::from_rotation(basis);
+            let frame1 = to_pose(&(poff * joint.origin)) * basis;
+            let frame2 = basis;
+            let limits = joint.limits;
+            let generic = match joint.kind {
+                JointKind::Revolute | JointKind::Continuous => {
+                    let mut g = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                        .local_frame1(frame1)
+                        .local_frame2(frame2)
+                        .contacts_enabled(false)
+                        .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                        .motor_max_force(JointAxis::AngX, limits.effort as f32);
+                    if joint.kind == JointKind::Revolute {
+                        g = g.limits(JointAxis::AngX, [limits.lower as f32, limits.upper as f32]);
+                    }
+                    g.build()
+                }
+                JointKind::Prismatic => {
+                    GenericJointBuilder::new(JointAxesMask::LOCKED_PRISMATIC_AXES)
+                        .local_frame1(frame1)
+                        .local_frame2(frame2)
+                        .contacts_enabled(false)
+                        .motor_model(JointAxis::LinX, MotorModel::ForceBased)
+                        .motor_max_force(JointAxis::LinX, limits.effort as f32)
+                        .limits(JointAxis::LinX, [limits.lower as f32, limits.upper as f32])
+                        .build()
+                }
+                JointKind::Fixed => unreachable!("fixed links are merged"),
+            };
+            let handle = world
+                .multibody_joints
+                .insert(
+                    bodies[link_body[joint.parent_link].0].handle,
+                    bodies[b].handle,
+                    generic,
+                    true,
+                )
+                .ok_or_else(|| {
+                    model_err(
+                        format!("joint \"{}\"", joint.name),
+                        "rapier refused the multibody joint (a loop?)".into(),
+                    )
+                })?;
+            let _ = pb;
+            dof_handles[joint.dof.expect("moving joint has a dof")] = Some(handle);
+        }
+        let dof_handles: Vec<MultibodyJointHandle> = dof_handles
+            .into_iter()
+            .enumerate()
+            .map(|(d, h)| {
+                h.ok_or_else(|| {
+                    model_err(
+                        format!("joint \"{}\"", model.joints[model.dof_joints[d]].name),
+                        "has no body".into(),
+                    )
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        let effort: Vec<f64> = model
+            .dof_joints
+            .iter()
+            .map(|&j| model.joints[j].limits.effort)
+            .collect();
+
+        let dof_axis: Vec<JointAxis> = model
+            .dof_joints
+            .iter()
+            .map(|&j| {
+                if model.joints[j].kind == JointKind::Prismatic {
+                    JointAxis::LinX
+                } else {
+                    JointAxis::AngX
+                }
+            })
+            .collect();
+        let mut sim = Self {
+            dof_axis,
+            world,
+            config: config.clone(),
+            bodies,
+            link_body,
+            dof_handles,
+            effort,
+            ground,
+            time: 0.0,
+            steps: 0,
+        };
+        if let Some(h) = sim.dof_handles.first().copied() {
+            let (mb, _) = sim.world.multibody_joints.get_mut(h).expect("inserted");
+            mb.set_self_contacts_enabled(config.self_collision);
+            for (d, &h2) in sim.dof_handles.clone().iter().enumerate() {
+                let (mb, link_id) = sim.world.multibody_joints.get_mut(h2).expect("inserted");
+                let aid = mb.link(link_id).expect("link").assembly_id();
+                mb.armature_mut()[aid] = actuators.joints[d].armature as f32;
+            }
+        }
+        sim.set_configuration(initial);
+        Ok(sim)
+    }
+
+    /// The settings this world runs with.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// Simulated time (s).
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The ground collider (for contact queries).
+    pub fn ground(&self) -> ColliderHandle {
+        self.ground
+    }
+
+    /// Teleports the robot to `cfg` with zero velocity.
+    pub fn set_configuration(&mut self, cfg: &Configuration) {
+        let Some(&h0) = self.dof_handles.first() else {
+            let root = self.bodies[0].handle;
+            self.world.bodies[root].set_position(to_pose(&cfg.base), true);
+            return;
+        };
+        let (mb, _) = self.world.multibody_joints.get_mut(h0).expect("inserted");
+        let mut disp = vec![0.0f32; mb.ndofs()];
+        // root free joint: translation coords and rotation
+        let root = mb.root();
+        let cur = from_pose(root.local_to_world());
+        let dt = cfg.base.translation.vector - cur.translation.vector;
+        let dr = (cfg.base.rotation * cur.rotation.inverse()).scaled_axis();
+        for i in 0..3 {
+            disp[i] = dt[i] as f32;
+            disp[3 + i] = dr[i] as f32;
+        }
+        for (d, &h) in self.dof_handles.iter().enumerate() {
+            let ci = self.coord_index(d);
+            let (mb, link_id) = self.world.multibody_joints.get(h).expect("inserted");
+            let link = mb.link(link_id).expect("link");
+            disp[link.assembly_id()] = cfg.q[d] as f32 - link.joint().coords()[ci];
+        }
+        let (mb, _) = self.world.multibody_joints.get_mut(h0).expect("inserted");
+        mb.apply_displacements(&disp);
+        mb.generalized_velocity_mut().fill(0.0);
+        mb.forward_kinematics(&self.world.bodies, false);
+        mb.update_rigid_bodies(&mut self.world.bodies, true);
+        for b in &self.bodies {
+            let rb = &mut self.world.bodies[b.handle];
+            rb.set_linvel(Vector::ZERO, true);
+            rb.set_angvel(Vector::ZERO, true);
+        }
+    }
+
+    /// Sets the PD targets and gains of every joint motor (held until the next call).
+    pub fn apply_command(&mut self, cmd: &JointCommand) {
+        for (d, &h) in self.dof_handles.iter().enumerate() {
+            let (mb, link_id) = self.world.multibody_joints.get_mut(h).expect("inserted");
+            let link = mb.link_mut(link_id).expect("link");
+            // Feed-forward torque folded into the position target: kp (q* + tau/kp - q) =
+            // kp (q* - q) + tau, with the motor's force limit applied to the sum.
+            let kp = cmd.kp[d];
+            let q_target = if kp > 0.0 {
+                cmd.q[d] + cmd.tau_ff[d] / kp
+            } else {
+                cmd.q[d]
+            };
+            let axis = self.dof_axis[d];
+            link.joint.data.set_motor(
+                axis,
+                q_target as f32,
+                cmd.qd[d] as f32,
+                kp as f32,
+                cmd.kd[d] as f32,
+            );
+            link.joint
+                .data
+                .set_motor_max_force(axis, self.effort[d] as f32);
+        }
+    }
+
+    /// Advances one physics step; fails if the state is no longer finite or explodes.
+    pub fn step(&mut self) -> Result<(), SimError> {
+        self.world.step();
+        self.time += self.config.dt;
+        self.steps += 1;
+        let root = &self.world.bodies[self.bodies[0].handle];
+        let p = root.translation();
+        let v = root.linvel();
+        let w = root.angvel();
+        if !(p.is_finite() && v.is_finite() && w.is_finite()) {
+            return Err(SimError::Diverged {
+                time: self.time,
+                what: "root pose or velocity is not finite".into(),
+            });
+        }
+        if v.length() > 50.0 || w.length() > 200.0 || p.length() > 1e4 {
+            return Err(SimError::Diverged {
+                time: self.time,
+                what: format!(
+                    "root speed {:.1} m/s, angular speed {:.1} rad/s",
+                    v.length(),
+                    w.length()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// World pose of a model link (or frame).
+    pub fn link_pose(&self, link: usize) -> Isometry3<f64> {
+        let (b, off) = &self.link_body[link];
+        from_pose(self.world.bodies[self.bodies[*b].handle].position()) * off
+    }
+
+    /// The measured state: root pose and velocity (world frame, at the root origin), joint
+    /// positions and velocities. This is what a real G1's state estimator provides.
+    pub fn measure(&self) -> MeasuredState {
+        let root = &self.world.bodies[self.bodies[0].handle];
+        let base = from_pose(root.position());
+        let lin = from_vec(root.velocity_at_point(root.translation()));
+        let ang = from_vec(root.angvel());
+        let mut q = Vec::with_capacity(self.dof_handles.len());
+        let mut qd = Vec::with_capacity(self.dof_handles.len());
+        for (d, &h) in self.dof_handles.iter().enumerate() {
+            let (mb, link_id) = self.world.multibody_joints.get(h).expect("inserted");
+            let link = mb.link(link_id).expect("link");
+            q.push(link.joint().coords()[self.coord_index(d)] as f64);
+            qd.push(mb.joint_velocity(link)[0] as f64);
+        }
+        MeasuredState {
+            time: self.time,
+            config: Configuration { base, q },
+            base_lin_vel: lin,
+            base_ang_vel: ang,
+            qd,
+        }
+    }
+
+    /// Index of dof `d`'s coordinate in its multibody joint's 6-vector (3 = AngX, 0 = LinX).
+    fn coord_index(&self, d: usize) -> usize {
+        if self.dof_axis[d] == JointAxis::LinX {
+            0
+        } else {
+            3
+        }
+    }
+
+    /// Number of rapier bodies of the robot (after merging fixed links).
+    pub fn num_bodies(&self) -> usize {
+        self.bodies.len()
+    }
+
+    /// Number of robot-ground contact points in the last step.
+    pub fn ground_contact_points(&self) -> usize {
+        let mut n = 0;
+        for pair in self.world.narrow_phase.contact_pairs_with(self.ground) {
+            for m in pair.manifolds() {
+                n += m.data.solver_contacts.len();
+            }
+        }
+        n
+    }
+
+    /// Total mass of the robot's rapier bodies (kg); equals the model's after the first step.
+    pub fn robot_mass(&self) -> f64 {
+        self.bodies
+            .iter()
+            .map(|b| self.world.bodies[b.handle].mass() as f64)
+            .sum()
+    }
+
+    /// The model link that is each rapier body's frame.
+    pub fn body_links(&self) -> Vec<usize> {
+        self.bodies.iter().map(|b| b.link).collect()
+    }
+}

@@ -1,0 +1,263 @@
+//! Checks against the reference material in `../shared` (official G1 models, real clips).
+//!
+//! NEEDS `../shared`: without it each test prints "skipped" and passes, unless
+//! `WBUMI_REQUIRE_SHARED=1` is set (as `.ci/run` does), which turns a missing folder into a
+//! failure.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use wbumi::motion::{self, g1csv, npz, read_motion, Motion};
+use wbumi::robot::{load_g1, Configuration, RobotModel};
+
+fn shared() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
+    if dir.join("reference").is_dir() {
+        return Some(dir);
+    }
+    if std::env::var("WBUMI_REQUIRE_SHARED").is_ok() {
+        panic!(
+            "WBUMI_REQUIRE_SHARED is set but {} is missing",
+            dir.display()
+        );
+    }
+    eprintln!("skipped: {} not found", dir.display());
+    None
+}
+
+fn official(shared: &Path) -> RobotModel {
+    RobotModel::from_urdf_file(shared.join("reference/g1/unitree_ros/g1_29dof_rev_1_0.urdf"))
+        .unwrap()
+}
+
+#[test]
+fn official_models_load_with_mesh_warnings_and_masses_match() {
+    let Some(s) = shared() else { return };
+    let ours = load_g1().unwrap().0;
+    let rev1 = official(&s);
+    assert!(
+        !rev1.warnings.is_empty(),
+        "meshes should be reported as warnings"
+    );
+    assert_eq!(rev1.ndof(), 29);
+    assert!(
+        (ours.total_mass() - rev1.total_mass()).abs() < 1e-6,
+        "{} vs {}",
+        ours.total_mass(),
+        rev1.total_mass()
+    );
+    for f in [
+        "unitree_ros/g1_29dof_mode_15.urdf",
+        "holosoma/g1_29dof.urdf",
+    ] {
+        let m = RobotModel::from_urdf_file(s.join("reference/g1").join(f)).unwrap();
+        assert_eq!(m.ndof(), 29, "{f}");
+        assert_eq!(m.dof_names(), ours.dof_names(), "{f}");
+    }
+}
+
+#[test]
+fn fk_matches_the_official_model_on_100_random_configurations() {
+    let Some(s) = shared() else { return };
+    let ours = load_g1().unwrap().0;
+    let rev1 = official(&s);
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let common: Vec<(usize, usize)> = rev1
+        .links
+        .iter()
+        .enumerate()
+        .filter_map(|(i, l)| Some((ours.link_index(&l.name)?, i)))
+        .collect();
+    assert_eq!(
+        common.len(),
+        rev1.links.len(),
+        "every official link is in our model"
+    );
+    let hand_sole = [
+        "left_rubber_hand",
+        "right_rubber_hand",
+        "left_ankle_roll_link",
+        "right_ankle_roll_link",
+    ];
+    let mut worst = 0.0f64;
+    for _ in 0..100 {
+        let base = Isometry3::from_parts(
+            Translation3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(0.0..1.5),
+            ),
+            UnitQuaternion::from_euler_angles(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-3.0..3.0),
+            ),
+        );
+        let q: Vec<f64> = ours
+            .dof_joints
+            .iter()
+            .map(|&j| {
+                let l = ours.joints[j].limits;
+                rng.random_range(l.lower..l.upper)
+            })
+            .collect();
+        let cfg = Configuration { base, q };
+        let a = ours.forward_kinematics(&cfg);
+        let b = rev1.forward_kinematics(&cfg);
+        for &(io, ir) in &common {
+            let d = (a.poses[io].translation.vector - b.poses[ir].translation.vector).norm();
+            let r = a.poses[io].rotation.angle_to(&b.poses[ir].rotation);
+            worst = worst.max(d);
+            assert!(
+                d < 1e-6 && r < 1e-6,
+                "{}: {d} m, {r} rad",
+                rev1.links[ir].name
+            );
+        }
+        for name in hand_sole {
+            assert!(ours.link_index(name).is_some());
+        }
+        let ca = ours.center_of_mass(&a);
+        let cb = rev1.center_of_mass(&b);
+        assert!((ca - cb).norm() < 1e-9);
+    }
+    eprintln!("worst link position difference over 100 configurations: {worst:e} m");
+}
+
+#[test]
+fn committed_model_equals_a_fresh_generation() {
+    let Some(s) = shared() else { return };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::env::temp_dir().join(format!("wbumi-gen-{}", std::process::id()));
+    std::fs::create_dir_all(&out).unwrap();
+    let status = std::process::Command::new("python3")
+        .arg(root.join("models/g1/generate.py"))
+        .arg(s.join("reference/g1"))
+        .arg(&out)
+        .status()
+        .expect("python3 runs");
+    assert!(status.success());
+    for f in ["g1_29dof.urdf", "g1_29dof.toml"] {
+        let fresh = std::fs::read_to_string(out.join(f)).unwrap();
+        let committed = std::fs::read_to_string(root.join("models/g1").join(f)).unwrap();
+        assert!(
+            fresh == committed,
+            "models/g1/{f} is stale: rerun models/g1/generate.py"
+        );
+    }
+    std::fs::remove_dir_all(&out).ok();
+}
+
+fn clips(s: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![s.join("data")];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if matches!(p.extension().and_then(|e| e.to_str()), Some("csv" | "npz")) {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn same_tracks(a: &Motion, b: &Motion) -> bool {
+    a.fps == b.fps
+        && a.root_pos == b.root_pos
+        && a.root_quat == b.root_quat
+        && a.joint_pos == b.joint_pos
+        && a.objects == b.objects
+        && a.extras == b.extras
+}
+
+#[test]
+fn every_shared_clip_loads_and_round_trips_bit_exactly() {
+    let Some(s) = shared() else { return };
+    let tmp = std::env::temp_dir().join(format!("wbumi-rt-{}", std::process::id()));
+    let all = clips(&s);
+    assert!(
+        all.len() >= 62,
+        "expected 59 CSV + 3 npz clips, found {}",
+        all.len()
+    );
+    let mut frames = 0;
+    for path in &all {
+        let is_npz = path.extension().unwrap() == "npz";
+        // g1_moves CSVs are 60 fps (their dataset card)
+        let m = read_motion(path, if is_npz { None } else { Some(60.0) })
+            .unwrap_or_else(|e| panic!("{e}"));
+        frames += m.len();
+        let out = tmp.join(path.file_name().unwrap());
+        let back = if is_npz {
+            npz::write(&m, &out).unwrap();
+            npz::read(&out).unwrap()
+        } else {
+            g1csv::write(&m, &out).unwrap();
+            g1csv::read(&out, 60.0).unwrap()
+        };
+        assert!(
+            same_tracks(&m, &back),
+            "{} does not round-trip",
+            path.display()
+        );
+        let r = m.resample(30.0).unwrap();
+        assert!((r.duration() - m.duration()).abs() <= 1.0 / 30.0 + 1e-9);
+    }
+    eprintln!(
+        "{} clips, {} frames read and round-tripped",
+        all.len(),
+        frames
+    );
+    std::fs::remove_dir_all(&tmp).ok();
+}
+
+#[test]
+fn holosoma_body_positions_agree_with_our_fk() {
+    let Some(s) = shared() else { return };
+    let ours = load_g1().unwrap().0;
+    for f in ["sub3_largebox_003_mj.npz", "motion_crawl_slope.npz"] {
+        let m = motion::read_motion(&s.join("data/holosoma_g1").join(f), None).unwrap();
+        let names = m.extras["body_names"].strings().unwrap().to_vec();
+        let pos = m.extras["body_pos_w"].to_f64().unwrap();
+        let nb = names.len();
+        let (mut legs, mut upper) = (0.0f64, 0.0f64);
+        for k in 0..m.len() {
+            let fk = ours.forward_kinematics(&m.frame(k));
+            for (bi, bn) in names.iter().enumerate() {
+                let Some(li) = ours
+                    .link_index(bn)
+                    .or_else(|| ours.link_index(bn.trim_end_matches("_link")))
+                else {
+                    continue;
+                };
+                let o = Vector3::new(
+                    pos[(k * nb + bi) * 3],
+                    pos[(k * nb + bi) * 3 + 1],
+                    pos[(k * nb + bi) * 3 + 2],
+                );
+                let d = (fk.poses[li].translation.vector - o).norm();
+                if bn.contains("hip")
+                    || bn.contains("knee")
+                    || bn.contains("ankle")
+                    || bn.starts_with("pelvis")
+                    || bn == "waist_yaw_link"
+                {
+                    legs = legs.max(d);
+                } else {
+                    upper = upper.max(d);
+                }
+            }
+        }
+        eprintln!("{f}: max residual legs/pelvis {legs:.2e} m, waist and above {upper:.4} m");
+        // Legs and pelvis: the stored poses are our FK to rounding. Above the waist the clip's
+        // generating model differs (see models/g1/README.md): about 1 cm, never more than 2.
+        assert!(legs < 1e-5, "{f}: legs {legs}");
+        assert!(upper > 1e-3 && upper < 0.02, "{f}: upper body {upper}");
+    }
+}
