@@ -254,6 +254,8 @@ fn main() -> Result<()> {
                 bail!("--seconds must be positive");
             }
             let (model, table) = load_default()?;
+            // warm-up (caches, CPU clock) so that the first row is timed like the others
+            physics::bench_config(&model, &table, &SimConfig::accurate(), 1.0)?;
             let mut rows = Vec::new();
             for cfg in SimConfig::presets() {
                 rows.push(physics::bench_config(&model, &table, &cfg, seconds)?);
