@@ -4,7 +4,6 @@
 //! per G1 joint (degrees), where `<joint>` is the Unitree name with or without its `_joint`
 //! suffix (`left_knee_joint_dof` or `left_knee_dof`). An optional `Frame` column is ignored.
 
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -56,21 +55,7 @@ pub fn parse(text: &str, path: &Path, fps: f64) -> Result<Motion, MotionError> {
             .or_else(|| find(&short))
             .ok_or_else(|| missing(long))?;
     }
-    let mut m = Motion {
-        name: path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("motion")
-            .to_string(),
-        category: None,
-        source: format!("bones_csv:{}", path.display()),
-        fps,
-        root_pos: Vec::new(),
-        root_quat: Vec::new(),
-        joint_pos: Vec::new(),
-        objects: Vec::new(),
-        extras: BTreeMap::new(),
-    };
+    let mut m = Motion::empty_from_file(path, "bones_csv", fps);
     let mut row = vec![0.0f64; names.len()];
     for (li, line) in lines {
         let fields: Vec<&str> = line.split(',').collect();

@@ -2,7 +2,6 @@
 //! columns: root x y z (m), root quaternion x y z w, then the 29 joint angles (rad) in
 //! Unitree order. The rate is not stored (Unitree's LAFAN1 set is 30 fps, g1_moves 60 fps).
 
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -31,21 +30,7 @@ pub fn parse(text: &str, path: &Path, fps: f64) -> Result<Motion, MotionError> {
         column,
         message,
     };
-    let mut m = Motion {
-        name: path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("motion")
-            .to_string(),
-        category: None,
-        source: format!("g1_csv:{}", path.display()),
-        fps,
-        root_pos: Vec::new(),
-        root_quat: Vec::new(),
-        joint_pos: Vec::new(),
-        objects: Vec::new(),
-        extras: BTreeMap::new(),
-    };
+    let mut m = Motion::empty_from_file(path, "g1_csv", fps);
     let mut row = [0.0f64; COLUMNS];
     for (li, line) in text.lines().enumerate() {
         let line_no = li + 1;

@@ -111,6 +111,25 @@ pub struct Reference {
 pub const QUAT_NORM_TOL: f64 = 1e-3;
 
 impl Motion {
+    /// An empty clip read from `path` in `format` (name = file stem, source = `format:path`).
+    pub fn empty_from_file(path: &Path, format: &str, fps: f64) -> Self {
+        Self {
+            name: path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or("motion")
+                .to_string(),
+            category: None,
+            source: format!("{format}:{}", path.display()),
+            fps,
+            root_pos: Vec::new(),
+            root_quat: Vec::new(),
+            joint_pos: Vec::new(),
+            objects: Vec::new(),
+            extras: BTreeMap::new(),
+        }
+    }
+
     /// Number of frames.
     pub fn len(&self) -> usize {
         self.root_pos.len()

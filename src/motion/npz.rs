@@ -140,21 +140,7 @@ pub fn read(path: &Path) -> Result<Motion, MotionError> {
     if n == 0 {
         return Err(field("joint_pos", "has no frames".into()));
     }
-    let mut m = Motion {
-        name: path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("motion")
-            .to_string(),
-        category: None,
-        source: format!("npz:{}", path.display()),
-        fps,
-        root_pos: Vec::with_capacity(n),
-        root_quat: Vec::with_capacity(n),
-        joint_pos: Vec::with_capacity(n),
-        objects: Vec::new(),
-        extras: BTreeMap::new(),
-    };
+    let mut m = Motion::empty_from_file(path, "npz", fps);
     for k in 0..n {
         let r = &jp[k * 36..(k + 1) * 36];
         m.root_pos.push(Vector3::new(r[0], r[1], r[2]));
