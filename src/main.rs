@@ -157,6 +157,13 @@ fn print_episode(what: &str, s: &EpisodeSummary, json: bool) -> Result<()> {
 }
 
 fn main() -> Result<()> {
+    // Die quietly on a closed pipe (`wbumi info | head`) like other command-line tools,
+    // instead of Rust's default of panicking in println!.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     match cli.command {
         Cmd::Info { urdf, json } => {
