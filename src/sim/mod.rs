@@ -350,7 +350,7 @@ impl RobotSim {
                 continue;
             };
             let joint = &model.joints[j];
-            let (pb, poff) = link_body[joint.parent_link];
+            let (parent_body, poff) = link_body[joint.parent_link];
             let basis = GenericJoint::complete_ang_frame(to_vec(&joint.axis.into_inner()));
             let basis = Pose::from_rotation(basis);
             let frame1 = to_pose(&(poff * joint.origin)) * basis;
@@ -383,19 +383,13 @@ impl RobotSim {
             };
             let handle = world
                 .multibody_joints
-                .insert(
-                    bodies[link_body[joint.parent_link].0].handle,
-                    bodies[b].handle,
-                    generic,
-                    true,
-                )
+                .insert(bodies[parent_body].handle, bodies[b].handle, generic, true)
                 .ok_or_else(|| {
                     model_err(
                         format!("joint \"{}\"", joint.name),
                         "rapier refused the multibody joint (a loop?)".into(),
                     )
                 })?;
-            let _ = pb;
             dof_handles[joint.dof.expect("moving joint has a dof")] = Some(handle);
         }
         let dof_handles: Vec<MultibodyJointHandle> = dof_handles
@@ -442,7 +436,7 @@ impl RobotSim {
         if let Some(h) = sim.dof_handles.first().copied() {
             let (mb, _) = sim.world.multibody_joints.get_mut(h).expect("inserted");
             mb.set_self_contacts_enabled(config.self_collision);
-            for (d, &h2) in sim.dof_handles.clone().iter().enumerate() {
+            for (d, &h2) in sim.dof_handles.iter().enumerate() {
                 let (mb, link_id) = sim.world.multibody_joints.get_mut(h2).expect("inserted");
                 let aid = mb.link(link_id).expect("link").assembly_id();
                 mb.armature_mut()[aid] = actuators.joints[d].armature as f32;
