@@ -7,6 +7,7 @@
 
 pub mod bench;
 pub mod control;
+pub mod generator;
 pub mod motion;
 pub mod robot;
 pub mod sim;

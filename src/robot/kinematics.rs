@@ -105,6 +105,21 @@ impl RobotModel {
         offset: &Vector3<f64>,
     ) -> DMatrix<f64> {
         let mut jac = DMatrix::zeros(6, self.nv());
+        self.point_jacobian_into(fk, link, offset, &mut jac);
+        jac
+    }
+
+    /// [`Self::point_jacobian`] written into `jac` (6 x nv), without allocating; every entry
+    /// is overwritten.
+    pub fn point_jacobian_into(
+        &self,
+        fk: &LinkPoses,
+        link: usize,
+        offset: &Vector3<f64>,
+        jac: &mut DMatrix<f64>,
+    ) {
+        assert_eq!(jac.shape(), (6, self.nv()), "jacobian buffer shape");
+        jac.fill(0.0);
         let p = fk.poses[link] * Point3::from(*offset);
         let root = fk.poses[0].translation.vector;
         let r = p.coords - root;
@@ -140,7 +155,6 @@ impl RobotModel {
             }
             l = joint.parent_link;
         }
-        jac
     }
 
     /// Jacobian (6 x nv) of the origin of `link` (or frame).
@@ -165,18 +179,56 @@ impl RobotModel {
         }
     }
 
-    /// Jacobian (3 x nv) of the centre of mass.
+    /// Jacobian (3 x nv) of the centre of mass, in one backward pass: column `6 + d` is
+    /// `a_d × (c_sub − o_d) · m_sub / M` with `m_sub`, `c_sub` the mass and CoM of the subtree
+    /// that joint `d` moves.
     pub fn com_jacobian(&self, fk: &LinkPoses) -> Matrix3xX<f64> {
         let total = self.total_mass();
         let mut jac = Matrix3xX::zeros(self.nv());
         if total <= 0.0 {
             return jac;
         }
-        for (i, link) in self.links.iter().enumerate() {
-            if link.mass > 0.0 {
-                let jp = self.point_jacobian(fk, i, &link.com);
-                jac += jp.rows(0, 3) * (link.mass / total);
+        let n = self.links.len();
+        // subtree mass and first moment, accumulated children-first (links are topological)
+        let mut m_sub = vec![0.0; n];
+        let mut first = vec![Vector3::zeros(); n];
+        for i in (0..n).rev() {
+            let link = &self.links[i];
+            m_sub[i] += link.mass;
+            first[i] += (fk.poses[i] * Point3::from(link.com)).coords * link.mass;
+            if let Some(j) = link.parent_joint {
+                let p = self.joints[j].parent_link;
+                m_sub[p] += m_sub[i];
+                let f = first[i];
+                first[p] += f;
             }
+        }
+        let com = first[0] / total;
+        let r = com - fk.poses[0].translation.vector;
+        for i in 0..3 {
+            jac[(i, i)] = 1.0;
+        }
+        jac[(0, 4)] = r.z;
+        jac[(0, 5)] = -r.y;
+        jac[(1, 3)] = -r.z;
+        jac[(1, 5)] = r.x;
+        jac[(2, 3)] = r.y;
+        jac[(2, 4)] = -r.x;
+        for joint in &self.joints {
+            let Some(d) = joint.dof else { continue };
+            let c = joint.child_link;
+            if m_sub[c] <= 0.0 {
+                continue;
+            }
+            let frame = &fk.poses[c];
+            let a = frame.rotation * joint.axis.into_inner();
+            let col = match joint.kind {
+                JointKind::Prismatic => a * (m_sub[c] / total),
+                _ => {
+                    a.cross(&(first[c] / m_sub[c] - frame.translation.vector)) * (m_sub[c] / total)
+                }
+            };
+            jac.fixed_view_mut::<3, 1>(0, 6 + d).copy_from(&col);
         }
         jac
     }

@@ -4,6 +4,7 @@
 pub mod actuators;
 pub mod kinematics;
 pub mod model;
+pub mod standing;
 
 pub use actuators::{ActuatorSpec, ActuatorTable};
 pub use kinematics::{Configuration, LinkPoses};
