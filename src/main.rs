@@ -100,6 +100,21 @@ enum Cmd {
         #[command(flatten)]
         physics: PhysicsArgs,
     },
+    /// Track real clips' hand, sole and pelvis poses with the IK; time per iteration, accuracy.
+    BenchIk {
+        /// Clips (csv / npz); default: the holosoma and a few g1_moves clips in ../shared.
+        #[arg(long)]
+        motion: Vec<PathBuf>,
+        /// Frame rate for CSV clips (g1_moves: 60).
+        #[arg(long, default_value_t = 60.0)]
+        fps: f64,
+        /// Frames per clip at most (after resampling to 30 Hz).
+        #[arg(long, default_value_t = 300)]
+        frames: usize,
+        /// Print JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
     /// Time the physics of the standing G1 for every preset (and MuJoCo, if available).
     BenchPhysics {
         /// Simulated seconds per configuration.
@@ -251,6 +266,67 @@ fn main() -> Result<()> {
                 println!("{}: {} frames at {} fps ({:.2} s); root shifted {:+.4} m to put the lowest sole on the ground", clip.name, clip.len(), clip.fps, clip.duration(), dz);
             }
             print_episode("replay", &s, physics.json)?;
+        }
+        Cmd::BenchIk {
+            motion,
+            fps,
+            frames,
+            json,
+        } => {
+            let (model, table) = load_default()?;
+            let posture = table.stand_pose();
+            let clips: Vec<PathBuf> = if motion.is_empty() {
+                let s = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
+                [
+                    "holosoma_g1/sub3_largebox_003_mj.npz",
+                    "holosoma_g1/motion_crawl_slope.npz",
+                    "g1_moves/karate/B_BowKarate/B_BowKarate.csv",
+                    "g1_moves/dance/B_DadDance/B_DadDance.csv",
+                ]
+                .iter()
+                .map(|c| s.join(c))
+                .filter(|p| p.exists())
+                .collect()
+            } else {
+                motion
+            };
+            if clips.is_empty() {
+                bail!("no clips: pass --motion FILE (the defaults live in ../shared/data)");
+            }
+            if !json {
+                println!(
+                    "{:<24} {:>6} {:>4} {:>9} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9} {:>7}",
+                    "clip",
+                    "frames",
+                    "it",
+                    "us/iter",
+                    "hand cm",
+                    "hand max",
+                    "hand deg",
+                    "deg max",
+                    "sole mm",
+                    "sole max",
+                    "limits"
+                );
+            }
+            for path in clips {
+                let mut m = read_motion(&path, Some(fps))?.resample(30.0)?;
+                let n = m.len().min(frames);
+                m.root_pos.truncate(n);
+                m.root_quat.truncate(n);
+                m.joint_pos.truncate(n);
+                for it in 1..=3 {
+                    let r = wbumi::bench::ik::bench_clip(&model, &posture, &m, it)?;
+                    if json {
+                        println!("{}", serde_json::to_string(&r)?);
+                    } else {
+                        println!("{:<24} {:>6} {:>4} {:>9.1} {:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>9.4} {:>9.4} {:>7}", r.clip, r.frames, r.iterations, r.median_iteration_us, r.hand_pos_mean_cm, r.hand_pos_max_cm, r.hand_rot_mean_deg, r.hand_rot_max_deg, r.sole_pos_mean_mm, r.sole_pos_max_mm, r.within_limits);
+                    }
+                }
+            }
+            if !json {
+                println!("mink 1.3.0 (Python, holosoma G1, same kind of targets; shared brief): 160 us per iteration; hands within 0.04 cm / 0.01 deg after 2-3 iterations");
+            }
         }
         Cmd::BenchPhysics {
             seconds,

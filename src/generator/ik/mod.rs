@@ -72,13 +72,13 @@ impl Default for IkWeights {
     fn default() -> Self {
         Self {
             hand_position: 1.0,
-            hand_orientation: 0.1,
+            hand_orientation: 1.0,
             stance: 1e4,
             swing: 10.0,
             pelvis_orientation: 0.1,
             pelvis_height: 0.1,
             com: 1.0,
-            posture: 1e-4,
+            posture: 1e-5,
             damping: 1e-8,
         }
     }
@@ -142,6 +142,8 @@ pub struct IkSolver {
     pub max_rotation_step: f64,
     /// Largest base translation (m) and rotation (rad) per iteration.
     pub max_base_step: (f64, f64),
+    /// Stance sole error (m) above which [`Self::solve_frame`] adds feet-only iterations.
+    pub stance_tolerance: f64,
     /// Largest joint step per iteration (rad): keeps the second-order error of a step (which
     /// the stance soles see as drift) below a millimetre.
     pub max_joint_step: f64,
@@ -190,10 +192,11 @@ impl IkSolver {
             upper: lim(|l| l.upper),
             vmax: lim(|l| l.velocity),
             limit_margin: 1e-3,
-            max_position_step: 0.02,
-            max_rotation_step: 0.1,
-            max_base_step: (0.02, 0.05),
-            max_joint_step: 0.1,
+            max_position_step: 0.05,
+            max_rotation_step: 0.3,
+            max_base_step: (0.1, 0.2),
+            max_joint_step: 0.3,
+            stance_tolerance: 5e-4,
             posture,
             weights,
             h: DMatrix::zeros(nv, nv),
@@ -238,15 +241,17 @@ impl IkSolver {
         target: &Isometry3<f64>,
         wp: f64,
         wr: f64,
+        clamp: bool,
     ) {
         let (mut ep, mut er) = pose_error(&fk.poses[link], target);
-        // trust region: a far target pulls by at most this much per iteration, so that the
-        // linearization stays valid (Gauss-Newton on a 3 m error would throw the body around)
+        // trust region: a far hand target pulls by at most this much per iteration, so that
+        // the linearization stays valid (Gauss-Newton on a 3 m error would throw the body
+        // around and drag the stance feet through second-order error)
         let (np, nr) = (ep.norm(), er.norm());
-        if np > self.max_position_step {
+        if clamp && np > self.max_position_step {
             ep *= self.max_position_step / np;
         }
-        if nr > self.max_rotation_step {
+        if clamp && nr > self.max_rotation_step {
             er *= self.max_rotation_step / nr;
         }
         self.model
@@ -281,16 +286,17 @@ impl IkSolver {
                     t,
                     w.hand_position,
                     w.hand_orientation,
+                    true,
                 );
             }
             match targets.soles[side] {
                 SoleTarget::Stance(t) => {
                     check_pose("stance sole", &t)?;
-                    self.add_frame_task(&fk, self.soles[side], &t, w.stance, w.stance);
+                    self.add_frame_task(&fk, self.soles[side], &t, w.stance, w.stance, false);
                 }
                 SoleTarget::Swing(t) => {
                     check_pose("swing sole", &t)?;
-                    self.add_frame_task(&fk, self.soles[side], &t, w.swing, w.swing);
+                    self.add_frame_task(&fk, self.soles[side], &t, w.swing, w.swing, true);
                 }
                 SoleTarget::Free => {}
             }
@@ -396,7 +402,10 @@ impl IkSolver {
         Ok((cfg.integrate(sol.x.as_slice(), 1.0), info))
     }
 
-    /// Runs `iterations` IK iterations for one frame of duration `dt`, from `cfg`.
+    /// Runs `iterations` IK iterations for one frame of duration `dt`, from `cfg`. If a
+    /// stance sole is then off its target by more than [`Self::stance_tolerance`] (a far,
+    /// unreachable hand target can drag it through second-order error), up to two extra
+    /// iterations without the hand tasks put it back.
     pub fn solve_frame(
         &mut self,
         cfg: &Configuration,
@@ -408,7 +417,31 @@ impl IkSolver {
         for _ in 0..iterations.max(1) {
             c = self.iterate(&c, cfg, dt, targets)?.0;
         }
+        let mut feet_only: Option<IkTargets> = None;
+        for _ in 0..2 {
+            if self.stance_error(&c, targets) <= self.stance_tolerance {
+                break;
+            }
+            let t = feet_only.get_or_insert_with(|| IkTargets {
+                hands: [None, None],
+                ..targets.clone()
+            });
+            c = self.iterate(&c, cfg, dt, t)?.0;
+        }
         Ok(c)
+    }
+
+    /// The largest position error of the stance soles of `targets` at `cfg` (m).
+    pub fn stance_error(&self, cfg: &Configuration, targets: &IkTargets) -> f64 {
+        let fk = self.model.forward_kinematics(cfg);
+        (0..2)
+            .filter_map(|s| match targets.soles[s] {
+                SoleTarget::Stance(t) => {
+                    Some((fk.poses[self.soles[s]].translation.vector - t.translation.vector).norm())
+                }
+                _ => None,
+            })
+            .fold(0.0, f64::max)
     }
 
     /// Position (m) and orientation (rad) error of a frame against a target.
