@@ -79,7 +79,7 @@ impl Default for IkWeights {
             pelvis_height: 0.1,
             com: 1.0,
             posture: 1e-5,
-            damping: 1e-8,
+            damping: 1e-3,
         }
     }
 }
