@@ -100,6 +100,11 @@ enum Cmd {
         #[command(flatten)]
         physics: PhysicsArgs,
     },
+    /// Datasets: `wbumi data synth` writes labelled whole-body motion from the IK.
+    Data {
+        #[command(subcommand)]
+        command: DataCmd,
+    },
     /// Track real clips' hand, sole and pelvis poses with the IK; time per iteration, accuracy.
     BenchIk {
         /// Clips (csv / npz); default: the holosoma and a few g1_moves clips in ../shared.
@@ -126,6 +131,22 @@ enum Cmd {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum DataCmd {
+    /// Synthesize labelled G1 motion (npz clips) by running the IK on randomized programs.
+    Synth {
+        /// Hours of motion.
+        #[arg(long)]
+        hours: f64,
+        /// Seed (same seed, same clips).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -266,6 +287,40 @@ fn main() -> Result<()> {
                 println!("{}: {} frames at {} fps ({:.2} s); root shifted {:+.4} m to put the lowest sole on the ground", clip.name, clip.len(), clip.fps, clip.duration(), dz);
             }
             print_episode("replay", &s, physics.json)?;
+        }
+        Cmd::Data {
+            command: DataCmd::Synth { hours, seed, out },
+        } => {
+            let (model, table) = load_default()?;
+            let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table)?;
+            let opts = wbumi::generator::synth::SynthOptions { hours, seed };
+            let mut last_print = 0.0;
+            let report = synth.run(&opts, &out, |r| {
+                if r.wall_s - last_print > 2.0 {
+                    last_print = r.wall_s;
+                    eprintln!(
+                        "  {} clips, {:.1} min of motion, {:.1} s",
+                        r.clips,
+                        r.motion_s / 60.0,
+                        r.wall_s
+                    );
+                }
+            })?;
+            // read every clip back through the motion module
+            for f in &report.files {
+                wbumi::motion::npz::read(f)
+                    .with_context(|| format!("reading back {}", f.display()))?;
+            }
+            println!(
+                "wrote {} clips ({} frames, {:.2} h of motion at 30 Hz) to {} in {:.1} s: {:.0} frames/s, {:.1} h of motion per CPU minute; all read back",
+                report.clips, report.frames, report.motion_s / 3600.0, out.display(), report.wall_s,
+                report.frames as f64 / report.wall_s, report.motion_s / 3600.0 / (report.wall_s / 60.0)
+            );
+            println!("category histogram:");
+            let most = report.histogram.values().copied().max().unwrap_or(1);
+            for (c, n) in &report.histogram {
+                println!("  {c:<16} {n:>5} {}", "#".repeat((40 * n).div_ceil(most)));
+            }
         }
         Cmd::BenchIk {
             motion,

@@ -71,6 +71,7 @@ pub fn bench_clip(
             ],
             pelvis_rotation: Some(goal.base.rotation),
             pelvis_height: Some(goal.base.translation.vector.z),
+            pelvis_min_height: None,
             com_xy: Some(model.center_of_mass(&fk).xy()),
             posture: None,
         };

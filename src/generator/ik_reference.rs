@@ -88,6 +88,7 @@ impl Generator for IkGenerator {
                     soles,
                     pelvis_rotation: Some(pelvis_facing(&soles, yaw0)),
                     pelvis_height: None,
+                    pelvis_min_height: None,
                     com_xy: input.support.map(|s| s.com_target(t)),
                     posture: None,
                 };

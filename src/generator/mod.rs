@@ -5,6 +5,7 @@
 pub mod ik;
 pub mod ik_reference;
 pub mod support;
+pub mod synth;
 
 use nalgebra::Isometry3;
 

@@ -198,8 +198,9 @@ impl SupportSchedule {
         keys.last().expect("non-empty").2
     }
 
-    /// A walk: from the current soles, `steps` (at least 2) alternating steps (the leading
-    /// foot first) covering `(dx, dy)` in the starting heading frame and
+    /// A walk: from the current soles, at least `steps` (and at least 2) alternating steps
+    /// (the leading foot first; more when needed to keep each step within 0.25 m forward,
+    /// 0.1 m sideways and 0.3 rad of turn) covering `(dx, dy)` in the starting heading frame and
     /// turning by `dyaw` in total; each step `swing_s` long after `shift_s` of double
     /// support (time for the CoM to move over the stance foot). The last step brings the
     /// feet together.
@@ -229,7 +230,14 @@ impl SupportSchedule {
             Foot::Left
         };
         let mut t = 0.0;
-        let n = steps.max(2);
+        // each step moves a foot by about 2 / (n - 1) of the total: keep steps within
+        // 0.25 m forward, 0.1 m sideways and 0.3 rad of turn
+        let need = |total: f64, max_step: f64| (2.0 * total.abs() / max_step).ceil() as usize + 1;
+        let n = steps
+            .max(2)
+            .max(need(dx, 0.25))
+            .max(need(dy, 0.1))
+            .max(need(dyaw, 0.3));
         for i in 0..n {
             // progress of this step (the last two bring the pair to the goal)
             let k = ((i + 1) as f64 / (n - 1) as f64).min(1.0);

@@ -181,6 +181,11 @@ pub fn read(path: &Path) -> Result<Motion, MotionError> {
                 .collect(),
         });
     }
+    // An action label written by wbumi's synthesizer, if present.
+    m.category = arrays
+        .get("category")
+        .and_then(|a| a.strings())
+        .and_then(|s| s.first().cloned());
     // Everything else (fps included, to keep its dtype) travels untouched.
     m.extras = arrays;
     m.validate()?;

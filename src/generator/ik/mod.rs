@@ -74,10 +74,10 @@ impl Default for IkWeights {
             hand_position: 1.0,
             hand_orientation: 1.0,
             stance: 1e4,
-            swing: 10.0,
+            swing: 100.0,
             pelvis_orientation: 0.1,
             pelvis_height: 0.1,
-            com: 1.0,
+            com: 10.0,
             posture: 1e-5,
             damping: 1e-3,
         }
@@ -106,6 +106,9 @@ pub struct IkTargets {
     pub pelvis_rotation: Option<nalgebra::UnitQuaternion<f64>>,
     /// Pelvis height (m).
     pub pelvis_height: Option<f64>,
+    /// Lowest pelvis height (m): a one-sided task, active only below it (how deep a reach
+    /// may squat).
+    pub pelvis_min_height: Option<f64>,
     /// Horizontal CoM target (m); by default the IK puts it at the stance soles' centre.
     pub com_xy: Option<Vector2<f64>>,
     /// Posture to regularize towards (defaults to the solver's).
@@ -301,7 +304,10 @@ impl IkSolver {
                 SoleTarget::Free => {}
             }
         }
-        if targets.pelvis_rotation.is_some() || targets.pelvis_height.is_some() {
+        if targets.pelvis_rotation.is_some()
+            || targets.pelvis_height.is_some()
+            || targets.pelvis_min_height.is_some()
+        {
             self.model
                 .point_jacobian_into(&fk, self.pelvis, &Vector3::zeros(), &mut self.jac);
             let pose = fk.poses[self.pelvis];
@@ -321,6 +327,17 @@ impl IkSolver {
                     });
                 }
                 self.add_rows(2..3, &[z - pose.translation.vector.z], w.pelvis_height);
+            }
+            if let Some(z) = targets.pelvis_min_height {
+                if !z.is_finite() {
+                    return Err(IkError::NonFiniteTarget {
+                        what: "pelvis min height",
+                    });
+                }
+                let below = z - pose.translation.vector.z;
+                if below > 0.0 {
+                    self.add_rows(2..3, &[below], w.com);
+                }
             }
         }
         // centre of mass over the stance soles (or the given point)
@@ -405,7 +422,7 @@ impl IkSolver {
     /// Runs `iterations` IK iterations for one frame of duration `dt`, from `cfg`. If a
     /// stance sole is then off its target by more than [`Self::stance_tolerance`] (a far,
     /// unreachable hand target can drag it through second-order error), up to two extra
-    /// iterations without the hand tasks put it back.
+    /// iterations with the hands held where they are put it back.
     pub fn solve_frame(
         &mut self,
         cfg: &Configuration,
@@ -417,16 +434,21 @@ impl IkSolver {
         for _ in 0..iterations.max(1) {
             c = self.iterate(&c, cfg, dt, targets)?.0;
         }
-        let mut feet_only: Option<IkTargets> = None;
         for _ in 0..2 {
             if self.stance_error(&c, targets) <= self.stance_tolerance {
                 break;
             }
-            let t = feet_only.get_or_insert_with(|| IkTargets {
-                hands: [None, None],
+            // hold the hands where they are (rather than dropping their tasks, which would
+            // let them swing freely) while the feet are put back
+            let fk = self.model.forward_kinematics(&c);
+            let hold = IkTargets {
+                hands: [
+                    targets.hands[0].map(|_| fk.poses[self.hands[0]]),
+                    targets.hands[1].map(|_| fk.poses[self.hands[1]]),
+                ],
                 ..targets.clone()
-            });
-            c = self.iterate(&c, cfg, dt, t)?.0;
+            };
+            c = self.iterate(&c, cfg, dt, &hold)?.0;
         }
         Ok(c)
     }
@@ -522,6 +544,7 @@ mod tests {
             ],
             pelvis_rotation: Some(stand.base.rotation),
             pelvis_height: None,
+            pelvis_min_height: None,
             com_xy: None,
             posture: None,
         };
@@ -559,6 +582,7 @@ mod tests {
             ],
             pelvis_rotation: None,
             pelvis_height: None,
+            pelvis_min_height: None,
             com_xy: None,
             posture: None,
         };
@@ -595,6 +619,7 @@ mod tests {
             soles: [SoleTarget::Free, SoleTarget::Free],
             pelvis_rotation: None,
             pelvis_height: None,
+            pelvis_min_height: None,
             com_xy: None,
             posture: None,
         };
