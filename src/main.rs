@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use wbumi::bench::physics;
-use wbumi::control::{GravityFeedForward, PdTracker};
+use wbumi::control::{make_tracker, GravityFeedForward, Tracker, TrackerKind};
 use wbumi::motion::read_motion;
 use wbumi::robot::{self, ActuatorTable, RobotModel};
 use wbumi::sim::episode::{self, EpisodeOptions, EpisodeSummary};
@@ -41,12 +41,25 @@ struct PhysicsArgs {
     /// support), upper-body (gravity of the waist and arm subtrees) or off.
     #[arg(long, value_enum, default_value = "stance")]
     gravity_ff: GravityFeedForward,
+    /// Tracker: pd (joint PD + feed-forward) or balance (IK stabilizer with DCM feedback).
+    #[arg(long, value_enum, default_value = "pd")]
+    tracker: TrackerKind,
     /// Print one JSON object instead of a summary.
     #[arg(long)]
     json: bool,
 }
 
 impl PhysicsArgs {
+    fn tracker(&self, model: &RobotModel, table: &ActuatorTable) -> Result<Box<dyn Tracker>> {
+        Ok(make_tracker(
+            self.tracker,
+            model,
+            table,
+            self.gravity_ff,
+            0.02,
+        )?)
+    }
+
     fn config(&self) -> Result<SimConfig> {
         let mut c = SimConfig::preset(&self.physics).with_context(|| {
             format!(
@@ -120,6 +133,27 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Replay every clip of the given files or folders with each tracker; fall-rate table.
+    BenchTrackers {
+        /// Clip files or folders (searched recursively for .csv and .npz).
+        #[arg(long, required = true)]
+        motion: Vec<PathBuf>,
+        /// Frame rate for CSV clips (g1_moves: 60).
+        #[arg(long, default_value_t = 60.0)]
+        fps: f64,
+        /// Trackers to compare.
+        #[arg(long, value_enum, num_args = 1.., default_values_t = vec![TrackerKind::Pd, TrackerKind::Balance])]
+        trackers: Vec<TrackerKind>,
+        /// Limit the simulated seconds per clip.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Physics preset.
+        #[arg(long, default_value = "accurate")]
+        physics: String,
+        /// Print JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
     /// Time the physics of the standing G1 for every preset (and MuJoCo, if available).
     BenchPhysics {
         /// Simulated seconds per configuration.
@@ -148,6 +182,17 @@ enum DataCmd {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+fn collect_clips(p: &std::path::Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    if p.is_dir() {
+        for e in std::fs::read_dir(p).with_context(|| format!("reading {}", p.display()))? {
+            collect_clips(&e?.path(), out)?;
+        }
+    } else if matches!(p.extension().and_then(|e| e.to_str()), Some("csv" | "npz")) {
+        out.push(p.to_path_buf());
+    }
+    Ok(())
 }
 
 fn load_default() -> Result<(RobotModel, ActuatorTable)> {
@@ -260,12 +305,12 @@ fn main() -> Result<()> {
         Cmd::Stand { seconds, physics } => {
             let (model, table) = load_default()?;
             let cfg = physics.config()?;
-            let mut tracker = PdTracker::new(&model, &table, physics.gravity_ff);
+            let mut tracker = physics.tracker(&model, &table)?;
             let opts = EpisodeOptions {
                 seconds,
                 ..Default::default()
             };
-            let s = episode::stand(&model, &table, &cfg, &mut tracker, &opts)?;
+            let s = episode::stand(&model, &table, &cfg, tracker.as_mut(), &opts)?;
             print_episode("stand", &s, physics.json)?;
         }
         Cmd::Replay {
@@ -277,12 +322,12 @@ fn main() -> Result<()> {
             let (model, table) = load_default()?;
             let cfg = physics.config()?;
             let clip = read_motion(&motion, fps)?;
-            let mut tracker = PdTracker::new(&model, &table, physics.gravity_ff);
+            let mut tracker = physics.tracker(&model, &table)?;
             let opts = EpisodeOptions {
                 seconds: seconds.unwrap_or(f64::INFINITY),
                 ..Default::default()
             };
-            let (s, dz) = episode::replay(&model, &table, &cfg, &mut tracker, &clip, &opts)?;
+            let (s, dz) = episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
             if !physics.json {
                 println!("{}: {} frames at {} fps ({:.2} s); root shifted {:+.4} m to put the lowest sole on the ground", clip.name, clip.len(), clip.fps, clip.duration(), dz);
             }
@@ -320,6 +365,85 @@ fn main() -> Result<()> {
             let most = report.histogram.values().copied().max().unwrap_or(1);
             for (c, n) in &report.histogram {
                 println!("  {c:<16} {n:>5} {}", "#".repeat((40 * n).div_ceil(most)));
+            }
+        }
+        Cmd::BenchTrackers {
+            motion,
+            fps,
+            trackers,
+            seconds,
+            physics,
+            json,
+        } => {
+            let (model, table) = load_default()?;
+            let cfg = SimConfig::preset(&physics)
+                .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
+            let mut files = Vec::new();
+            for p in motion {
+                collect_clips(&p, &mut files)?;
+            }
+            files.sort();
+            let mut falls = vec![0usize; trackers.len()];
+            let mut ran = vec![0usize; trackers.len()];
+            if !json {
+                println!(
+                    "{:<34} {:<8} {:>6} {:>8} {:>8} {:>9} {:>8} {:>8}",
+                    "clip", "tracker", "fell", "at s", "of s", "MPJPE cm", "q RMS", "tau/eff"
+                );
+            }
+            for f in &files {
+                let clip = match read_motion(f, Some(fps)) {
+                    Ok(c) => c,
+                    Err(e) => {
+                        eprintln!("skipped {}: {e}", f.display());
+                        continue;
+                    }
+                };
+                for (ti, kind) in trackers.iter().enumerate() {
+                    let mut tracker =
+                        make_tracker(*kind, &model, &table, GravityFeedForward::Stance, 0.02)?;
+                    let opts = EpisodeOptions {
+                        seconds: seconds.unwrap_or(f64::INFINITY),
+                        ..Default::default()
+                    };
+                    let (s, _) =
+                        episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
+                    ran[ti] += 1;
+                    falls[ti] += s.fell as usize;
+                    if json {
+                        println!("{}", serde_json::json!({"clip": clip.name, "summary": s}));
+                    } else {
+                        println!(
+                            "{:<34} {:<8} {:>6} {:>8} {:>8.2} {:>9.2} {:>8.3} {:>8.3}",
+                            clip.name.chars().take(34).collect::<String>(),
+                            s.tracker,
+                            s.fell,
+                            s.fall_time_s
+                                .map(|t| format!("{t:.2}"))
+                                .unwrap_or_else(|| "-".into()),
+                            clip.duration().min(opts.seconds),
+                            s.mpjpe_root_relative_cm,
+                            s.joint_rms_rad,
+                            s.mean_torque_ratio
+                        );
+                    }
+                }
+            }
+            if !json {
+                println!(
+                    "fall rate over {} clips ({} physics):",
+                    files.len(),
+                    cfg.name
+                );
+                for (ti, kind) in trackers.iter().enumerate() {
+                    println!(
+                        "  {:<8} {}/{} fell ({:.0}%)",
+                        format!("{kind:?}").to_lowercase(),
+                        falls[ti],
+                        ran[ti],
+                        100.0 * falls[ti] as f64 / ran[ti].max(1) as f64
+                    );
+                }
             }
         }
         Cmd::BenchIk {

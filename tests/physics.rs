@@ -111,3 +111,56 @@ fn simulated_mass_equals_the_model_mass() {
         assert!((a - b).abs() < 1e-3);
     }
 }
+
+#[test]
+fn balance_tracker_holds_stance_and_a_slow_weight_shift() {
+    use wbumi::control::{make_tracker, TrackerKind};
+    use wbumi::motion::Motion;
+    let (model, table) = load_g1().unwrap();
+    let config = SimConfig::accurate();
+    let mut tracker = make_tracker(
+        TrackerKind::Balance,
+        &model,
+        &table,
+        GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    let s = episode::stand(
+        &model,
+        &table,
+        &config,
+        tracker.as_mut(),
+        &EpisodeOptions {
+            seconds: 5.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(!s.fell && s.pelvis_max_deviation_m < 0.03, "{s:?}");
+    // a synthesized weight shift (CoM onto one foot over 1.3-2 s and back)
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    let clip: Motion = (0..200)
+        .map(|i| synth.clip(3, i).unwrap())
+        .find(|m| m.category.as_deref() == Some("weight_shift"))
+        .expect("a weight shift among 200 clips");
+    let mut tracker = make_tracker(
+        TrackerKind::Balance,
+        &model,
+        &table,
+        GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    let (s, _) = episode::replay(
+        &model,
+        &table,
+        &config,
+        tracker.as_mut(),
+        &clip,
+        &EpisodeOptions::default(),
+    )
+    .unwrap();
+    assert!(!s.fell, "{}: fell at {:?}", clip.name, s.fall_time_s);
+    assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+}

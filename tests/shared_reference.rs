@@ -271,16 +271,31 @@ fn ik_tracks_real_clip_targets_like_the_brief_demands() {
         ("holosoma_g1/sub3_largebox_003_mj.npz", None),
         ("g1_moves/dance/B_DadDance/B_DadDance.csv", Some(60.0)),
     ] {
-        let mut m = read_motion(&s.join("data").join(clip), fps).unwrap().resample(30.0).unwrap();
+        let mut m = read_motion(&s.join("data").join(clip), fps)
+            .unwrap()
+            .resample(30.0)
+            .unwrap();
         m.root_pos.truncate(200);
         m.root_quat.truncate(200);
         m.joint_pos.truncate(200);
         let r = wbumi::bench::ik::bench_clip(&model, &posture, &m, 3).unwrap();
         eprintln!("{clip}: {r:?}");
         // reachable targets (the clip's own FK): within 0.5 cm / 1 deg, soles within 2 mm
-        assert!(r.hand_pos_max_cm < 0.5, "{clip}: hand {} cm", r.hand_pos_max_cm);
-        assert!(r.hand_rot_max_deg < 1.0, "{clip}: hand {} deg", r.hand_rot_max_deg);
-        assert!(r.sole_pos_max_mm < 2.0, "{clip}: sole {} mm", r.sole_pos_max_mm);
+        assert!(
+            r.hand_pos_max_cm < 0.5,
+            "{clip}: hand {} cm",
+            r.hand_pos_max_cm
+        );
+        assert!(
+            r.hand_rot_max_deg < 1.0,
+            "{clip}: hand {} deg",
+            r.hand_rot_max_deg
+        );
+        assert!(
+            r.sole_pos_max_mm < 2.0,
+            "{clip}: sole {} mm",
+            r.sole_pos_max_mm
+        );
         assert!(r.within_limits);
     }
 }

@@ -2,9 +2,11 @@
 //! joint motor commands. A tracker reads only what a real G1 provides: joint positions and
 //! velocities, and the base pose and velocity from its state estimator.
 
+pub mod balance;
 pub mod pd;
 
-pub use pd::{GravityFeedForward, PdTracker};
+pub use balance::{BalanceGains, BalanceTracker};
+pub use pd::{pd_law_torque, quasi_static_torques, GravityFeedForward, PdTracker};
 
 pub use crate::motion::Reference;
 use crate::robot::Configuration;
@@ -47,4 +49,32 @@ pub trait Tracker {
     fn name(&self) -> &str;
     /// The command for this tick.
     fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand;
+    /// Effort limit per dof (N·m), for torque reports.
+    fn effort(&self) -> &[f64];
+}
+
+/// The trackers wbumi provides, by name.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum TrackerKind {
+    /// Joint PD with a feed-forward (see [`GravityFeedForward`]).
+    Pd,
+    /// The balancing tracker ([`BalanceTracker`]).
+    Balance,
+}
+
+/// Builds a tracker of `kind` for `model` at control period `control_dt`.
+pub fn make_tracker(
+    kind: TrackerKind,
+    model: &crate::robot::RobotModel,
+    table: &crate::robot::ActuatorTable,
+    gravity_ff: GravityFeedForward,
+    control_dt: f64,
+) -> Result<Box<dyn Tracker>, crate::generator::ik::IkError> {
+    Ok(match kind {
+        TrackerKind::Pd => Box::new(PdTracker::new(model, table, gravity_ff)),
+        TrackerKind::Balance => Box::new(BalanceTracker::new(model, table, control_dt)?),
+    })
 }

@@ -99,45 +99,18 @@ impl PdTracker {
         }
     }
 
-    /// `tau = g_j - J_cj^T f` with `f` the minimum-norm sole wrenches solving the base rows
-    /// `J_cb^T f = g_b` of the static equilibrium `g(q) = S^T tau + J_c^T f`.
     fn stance_torques(&self, measured: &MeasuredState) -> Option<Vec<f64>> {
-        let model = &self.model;
-        let fk = model.forward_kinematics(&measured.config);
-        let jc = model.com_jacobian(&fk);
-        let m = model.total_mass();
-        let nv = model.nv();
-        let g = nalgebra::DVector::from_fn(nv, |i, _| m * self.gravity * jc[(2, i)]);
-        let soles: Vec<usize> = self.sole_links.iter().copied().collect();
-        if soles.is_empty() {
-            return None;
-        }
-        let mut jt = nalgebra::DMatrix::zeros(nv, 6 * soles.len());
-        for (k, &s) in soles.iter().enumerate() {
-            let j = model.frame_jacobian(&fk, s);
-            jt.view_mut((0, 6 * k), (nv, 6)).copy_from(&j.transpose());
-        }
-        let jb = jt.rows(0, 6).into_owned();
-        let f = jb
-            .svd(true, true)
-            .solve(&g.rows(0, 6).into_owned(), 1e-9)
-            .ok()?;
-        let tau = g.rows(6, nv - 6) - jt.rows(6, nv - 6) * f;
-        Some(tau.iter().copied().collect())
+        quasi_static_torques(
+            &self.model,
+            &measured.config,
+            &self.sole_links,
+            self.gravity,
+        )
     }
 
-    /// The torque the inner PD law applies at the measured state (clamped to effort), which
-    /// rapier does not report. Rapier's motors are implicit (they use the end-of-step
-    /// velocity), so this is the law evaluated at the start of the tick.
+    /// The torque the inner PD law applies at the measured state (see [`pd_law_torque`]).
     pub fn pd_torque(&self, cmd: &JointCommand, measured: &MeasuredState) -> Vec<f64> {
-        (0..cmd.q.len())
-            .map(|d| {
-                let t = cmd.kp[d] * (cmd.q[d] - measured.config.q[d])
-                    + cmd.kd[d] * (cmd.qd[d] - measured.qd[d])
-                    + cmd.tau_ff[d];
-                t.clamp(-self.effort[d], self.effort[d])
-            })
-            .collect()
+        pd_law_torque(cmd, measured, &self.effort)
     }
 
     /// Effort limits per dof (N·m).
@@ -151,6 +124,10 @@ impl Tracker for PdTracker {
         "pd"
     }
 
+    fn effort(&self) -> &[f64] {
+        &self.effort
+    }
+
     fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand {
         JointCommand {
             q: reference.config.q.clone(),
@@ -160,4 +137,51 @@ impl Tracker for PdTracker {
             tau_ff: self.feed_forward(measured),
         }
     }
+}
+
+/// The torque the inner PD law applies at the measured state, clamped to effort. Rapier does
+/// not report motor torques, and its motors are implicit (they use the end-of-step velocity),
+/// so this is the law evaluated at the start of the tick:
+/// `clamp(kp (q* - q) + kd (qd* - qd) + tau_ff, ±effort)`.
+pub fn pd_law_torque(cmd: &JointCommand, measured: &MeasuredState, effort: &[f64]) -> Vec<f64> {
+    (0..cmd.q.len())
+        .map(|d| {
+            let t = cmd.kp[d] * (cmd.q[d] - measured.config.q[d])
+                + cmd.kd[d] * (cmd.qd[d] - measured.qd[d])
+                + cmd.tau_ff[d];
+            t.clamp(-effort[d], effort[d])
+        })
+        .collect()
+}
+
+/// Quasi-static inverse dynamics with the given contact frames carrying the weight:
+/// `tau = g_j - J_cj^T f`, `f` the minimum-norm contact wrenches solving the floating-base
+/// rows `J_cb^T f = g_b` of `g(q) = S^T tau + J_c^T f` (`g(q)` the generalized gravity force,
+/// `M g J_com,z^T`). `None` without contacts or when the base rows cannot be solved.
+pub fn quasi_static_torques(
+    model: &RobotModel,
+    config: &crate::robot::Configuration,
+    contacts: &[usize],
+    gravity: f64,
+) -> Option<Vec<f64>> {
+    if contacts.is_empty() {
+        return None;
+    }
+    let fk = model.forward_kinematics(config);
+    let jc = model.com_jacobian(&fk);
+    let m = model.total_mass();
+    let nv = model.nv();
+    let g = nalgebra::DVector::from_fn(nv, |i, _| m * gravity * jc[(2, i)]);
+    let mut jt = nalgebra::DMatrix::zeros(nv, 6 * contacts.len());
+    for (k, &s) in contacts.iter().enumerate() {
+        let j = model.frame_jacobian(&fk, s);
+        jt.view_mut((0, 6 * k), (nv, 6)).copy_from(&j.transpose());
+    }
+    let jb = jt.rows(0, 6).into_owned();
+    let f = jb
+        .svd(true, true)
+        .solve(&g.rows(0, 6).into_owned(), 1e-9)
+        .ok()?;
+    let tau = g.rows(6, nv - 6) - jt.rows(6, nv - 6) * f;
+    Some(tau.iter().copied().collect())
 }

@@ -44,6 +44,9 @@ pub const CATEGORIES: [&str; 10] = [
 /// How deep a synthesized reach may squat: the pelvis stays above this height (m).
 pub const MIN_PELVIS_HEIGHT_M: f64 = 0.45;
 
+/// How far synthesized motion keeps the ankles inside their limits (rad).
+pub const ANKLE_MARGIN_RAD: f64 = 0.08;
+
 /// IK iterations per 30 Hz frame.
 pub const ITERATIONS: usize = 3;
 
@@ -265,8 +268,11 @@ fn program(
                     rng.random_range(3..=5),
                 ),
             };
-            let shift = rng.random_range(0.5..0.8) / speed.sqrt();
-            let swing = rng.random_range(0.4..0.6) / speed.sqrt();
+            // Quasi-static walking: the CoM moves ~12 cm onto the stance foot in double
+            // support, and a 7 cm wide foot can decelerate it by at most ω²·3.5 cm ≈ 0.4 m/s²,
+            // so a min-jerk transfer needs about 1.2 s or more to be executable in physics.
+            let shift = rng.random_range(1.3..1.8);
+            let swing = rng.random_range(0.5..0.7);
             let mut walk = SupportSchedule::walk(soles, dx, dy, dyaw, steps, shift, swing);
             for s in &mut walk.steps {
                 s.lift_s += t;
@@ -314,12 +320,13 @@ fn program(
                 let foot = if rng.random_bool(0.5) { 0 } else { 1 };
                 let towards = soles[foot].translation.vector.xy();
                 let k = rng.random_range(0.4..0.8);
-                t += dur(rng.random_range(0.8..1.4));
+                // slow enough to be executable (see the walking programs)
+                t += rng.random_range(1.3..2.0);
                 path.push((t, mid.lerp(&towards, k)));
                 t += rng.random_range(0.2..0.8);
                 path.push((t, mid.lerp(&towards, k)));
             }
-            t += dur(1.0);
+            t += rng.random_range(1.3..2.0);
             path.push((t, mid));
             com = Some(path);
         }
@@ -416,10 +423,24 @@ impl Synthesizer {
         // look natural (bent knees, upright waist) more than it must hit targets to 0.1 mm
         let weights = IkWeights {
             posture: 1e-3,
+            smoothness: 0.1,
             ..IkWeights::default()
         };
         let mut ik =
             IkSolver::new(model, stand.q.clone(), weights).map_err(GeneratorError::from)?;
+        // keep ankles ANKLE_MARGIN_RAD inside their stops: a foot on an ankle stop has no
+        // torque left to balance with once the motion is played in physics
+        ik.extra_margin = model
+            .dof_joints
+            .iter()
+            .map(|&j| {
+                if model.joints[j].name.contains("ankle") {
+                    ANKLE_MARGIN_RAD
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         let fk = model.forward_kinematics(&stand);
         let soles = ik.sole_links().map(|l| fk.poses[l]);
         let hands = ik.hand_links().map(|l| fk.poses[l]);

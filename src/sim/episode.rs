@@ -6,7 +6,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Vector3};
 
 use super::{RobotSim, SimConfig, SimError};
-use crate::control::{PdTracker, Tracker};
+use crate::control::{pd_law_torque, Tracker};
 use crate::motion::{Motion, Reference};
 use crate::robot::{ActuatorTable, Configuration, RobotModel};
 
@@ -82,6 +82,8 @@ pub struct EpisodeSummary {
     pub max_tilt_deg: f64,
     /// RMS of joint position error against the reference over ticks and joints (rad).
     pub joint_rms_rad: f64,
+    /// Root-relative MPJPE against the reference over the massive links, mean over ticks (cm).
+    pub mpjpe_root_relative_cm: f64,
     /// Whether the robot fell (pelvis < 0.5 m or tilt > 45 deg; relative to the reference
     /// where it goes lower, see [`has_fallen`]).
     pub fell: bool,
@@ -112,7 +114,7 @@ pub fn run_episode(
     model: &RobotModel,
     table: &ActuatorTable,
     sim_config: &SimConfig,
-    tracker: &mut PdTracker,
+    tracker: &mut dyn Tracker,
     initial: &Configuration,
     reference: &dyn Fn(f64) -> Reference,
     follow_root: bool,
@@ -146,6 +148,7 @@ pub fn run_episode(
         horizontal_drift_m: 0.0,
         max_tilt_deg: 0.0,
         joint_rms_rad: 0.0,
+        mpjpe_root_relative_cm: 0.0,
         fell: false,
         fall_time_s: None,
         mean_torque_ratio: 0.0,
@@ -154,6 +157,11 @@ pub fn run_episode(
         wall_s: 0.0,
         real_time_factor: 0.0,
     };
+    let bodies: Vec<usize> = (0..model.links.len())
+        .filter(|&i| model.links[i].mass > 0.01)
+        .collect();
+    let mut mpjpe_sum = 0.0;
+    let mut mpjpe_n = 0usize;
     let mut sq_err = 0.0;
     let mut n_err = 0usize;
     let mut torque_sum = 0.0;
@@ -167,8 +175,23 @@ pub fn run_episode(
             sq_err += (q - qr).powi(2);
             n_err += 1;
         }
+        {
+            let a = model.forward_kinematics(&measured.config);
+            let b = model.forward_kinematics(&r.config);
+            let (ra, rb) = (a.poses[0].translation.vector, b.poses[0].translation.vector);
+            let e: f64 = bodies
+                .iter()
+                .map(|&i| {
+                    ((a.poses[i].translation.vector - ra) - (b.poses[i].translation.vector - rb))
+                        .norm()
+                })
+                .sum::<f64>()
+                / bodies.len().max(1) as f64;
+            mpjpe_sum += 100.0 * e;
+            mpjpe_n += 1;
+        }
         let cmd = tracker.command(&r, &measured);
-        for (d, tau) in tracker.pd_torque(&cmd, &measured).iter().enumerate() {
+        for (d, tau) in pd_law_torque(&cmd, &measured, &effort).iter().enumerate() {
             if effort[d] > 0.0 {
                 let ratio = tau.abs() / effort[d];
                 torque_sum += ratio;
@@ -215,6 +238,11 @@ pub fn run_episode(
     } else {
         0.0
     };
+    s.mpjpe_root_relative_cm = if mpjpe_n > 0 {
+        mpjpe_sum / mpjpe_n as f64
+    } else {
+        0.0
+    };
     s.joint_rms_rad = if n_err > 0 {
         (sq_err / n_err as f64).sqrt()
     } else {
@@ -233,7 +261,7 @@ pub fn stand(
     model: &RobotModel,
     table: &ActuatorTable,
     sim_config: &SimConfig,
-    tracker: &mut PdTracker,
+    tracker: &mut dyn Tracker,
     opts: &EpisodeOptions,
 ) -> Result<EpisodeSummary, SimError> {
     let initial = standing_configuration(model, table);
@@ -259,7 +287,7 @@ pub fn replay(
     model: &RobotModel,
     table: &ActuatorTable,
     sim_config: &SimConfig,
-    tracker: &mut PdTracker,
+    tracker: &mut dyn Tracker,
     motion: &Motion,
     opts: &EpisodeOptions,
 ) -> Result<(EpisodeSummary, f64), SimError> {

@@ -66,6 +66,9 @@ pub struct IkWeights {
     pub posture: f64,
     /// Damping on every component of `dq`.
     pub damping: f64,
+    /// Smoothness: pulls each frame's joint step towards the previous frame's (a penalty on
+    /// joint acceleration); 0 disables it.
+    pub smoothness: f64,
 }
 
 impl Default for IkWeights {
@@ -80,6 +83,7 @@ impl Default for IkWeights {
             com: 10.0,
             posture: 1e-5,
             damping: 1e-3,
+            smoothness: 0.0,
         }
     }
 }
@@ -139,12 +143,18 @@ pub struct IkSolver {
     vmax: Vec<f64>,
     /// Safety margin kept inside the position limits (rad).
     pub limit_margin: f64,
+    /// Further per-joint margin inside the position limits (rad), e.g. to keep the ankles
+    /// away from their stops in motion meant for physics.
+    pub extra_margin: Vec<f64>,
     /// Largest position error a frame task pulls with per iteration (m).
     pub max_position_step: f64,
     /// Largest rotation error a frame task pulls with per iteration (rad).
     pub max_rotation_step: f64,
     /// Largest base translation (m) and rotation (rad) per iteration.
     pub max_base_step: (f64, f64),
+    /// Per-joint factor on the posture weight (default 1): a tracker raises it for joints
+    /// that should follow the posture (the reference) rather than serve other tasks.
+    pub posture_scale: Vec<f64>,
     /// Stance sole error (m) above which [`Self::solve_frame`] adds feet-only iterations.
     pub stance_tolerance: f64,
     /// Largest joint step per iteration (rad): keeps the second-order error of a step (which
@@ -154,6 +164,8 @@ pub struct IkSolver {
     g: DVector<f64>,
     jac: DMatrix<f64>,
     warm: Option<Vec<Bound>>,
+    /// Joint step of the last solved frame (for the smoothness task).
+    last_frame_step: Option<Vec<f64>>,
 }
 
 /// The frame and its position and orientation errors (world), `target − current`.
@@ -195,17 +207,20 @@ impl IkSolver {
             upper: lim(|l| l.upper),
             vmax: lim(|l| l.velocity),
             limit_margin: 1e-3,
+            extra_margin: vec![0.0; model.ndof()],
             max_position_step: 0.05,
             max_rotation_step: 0.3,
             max_base_step: (0.1, 0.2),
             max_joint_step: 0.3,
             stance_tolerance: 5e-4,
+            posture_scale: vec![1.0; model.ndof()],
             posture,
             weights,
             h: DMatrix::zeros(nv, nv),
             g: DVector::zeros(nv),
             jac: DMatrix::zeros(6, nv),
             warm: None,
+            last_frame_step: None,
             model: model.clone(),
         })
     }
@@ -215,9 +230,10 @@ impl IkSolver {
         &self.model
     }
 
-    /// Forgets the warm-start active set.
+    /// Forgets the warm-start active set and the last frame's step.
     pub fn reset_warm_start(&mut self) {
         self.warm = None;
+        self.last_frame_step = None;
     }
 
     fn add_rows(&mut self, rows: std::ops::Range<usize>, e: &[f64], w: f64) {
@@ -372,8 +388,18 @@ impl IkSolver {
             });
         }
         for d in 0..nd {
-            self.h[(6 + d, 6 + d)] += w.posture;
-            self.g[6 + d] -= w.posture * (posture[d] - cfg.q[d]);
+            let wp = w.posture * self.posture_scale[d];
+            self.h[(6 + d, 6 + d)] += wp;
+            self.g[6 + d] -= wp * (posture[d] - cfg.q[d]);
+        }
+        if w.smoothness > 0.0 {
+            if let Some(step) = &self.last_frame_step {
+                for d in 0..nd {
+                    let want = frame_start.q[d] + step[d] - cfg.q[d];
+                    self.h[(6 + d, 6 + d)] += w.smoothness;
+                    self.g[6 + d] -= w.smoothness * want;
+                }
+            }
         }
         for a in 0..nv {
             self.h[(a, a)] += w.damping;
@@ -394,7 +420,8 @@ impl IkSolver {
             hi[i] = b;
         }
         for d in 0..nd {
-            let m = self.limit_margin.min(0.5 * (self.upper[d] - self.lower[d]));
+            let m = (self.limit_margin + self.extra_margin[d])
+                .min(0.5 * (self.upper[d] - self.lower[d]));
             let pos_lo = (self.lower[d] + m) - cfg.q[d];
             let pos_hi = (self.upper[d] - m) - cfg.q[d];
             let vel_lo = frame_start.q[d] - self.vmax[d] * dt - cfg.q[d];
@@ -450,6 +477,7 @@ impl IkSolver {
             };
             c = self.iterate(&c, cfg, dt, &hold)?.0;
         }
+        self.last_frame_step = Some(c.q.iter().zip(&cfg.q).map(|(a, b)| a - b).collect());
         Ok(c)
     }
 
