@@ -231,8 +231,8 @@ fn print_episode(what: &str, s: &EpisodeSummary, json: bool) -> Result<()> {
         _ => println!("  stayed up"),
     }
     println!(
-        "  wall {:.2} s, real-time factor {:.2}",
-        s.wall_s, s.real_time_factor
+        "  wall {:.2} s, real-time factor {:.2}, tracker {:.1} us per control tick",
+        s.wall_s, s.real_time_factor, s.tracker_us_per_tick
     );
     Ok(())
 }

@@ -97,6 +97,8 @@ pub struct EpisodeSummary {
     pub error: Option<String>,
     /// Wall time of the physics and control loop (s).
     pub wall_s: f64,
+    /// Mean wall time of one tracker command (µs per control tick).
+    pub tracker_us_per_tick: f64,
     /// Real-time factor: simulated seconds per wall second.
     pub real_time_factor: f64,
 }
@@ -155,11 +157,14 @@ pub fn run_episode(
         max_torque_ratio: 0.0,
         error: None,
         wall_s: 0.0,
+        tracker_us_per_tick: 0.0,
         real_time_factor: 0.0,
     };
     let bodies: Vec<usize> = (0..model.links.len())
         .filter(|&i| model.links[i].mass > 0.01)
         .collect();
+    let mut tracker_s = 0.0;
+    let mut tracker_ticks = 0usize;
     let mut mpjpe_sum = 0.0;
     let mut mpjpe_n = 0usize;
     let mut sq_err = 0.0;
@@ -190,7 +195,10 @@ pub fn run_episode(
             mpjpe_sum += 100.0 * e;
             mpjpe_n += 1;
         }
+        let t_cmd = Instant::now();
         let cmd = tracker.command(&r, &measured);
+        tracker_s += t_cmd.elapsed().as_secs_f64();
+        tracker_ticks += 1;
         for (d, tau) in pd_law_torque(&cmd, &measured, &effort).iter().enumerate() {
             if effort[d] > 0.0 {
                 let ratio = tau.abs() / effort[d];
@@ -235,6 +243,11 @@ pub fn run_episode(
     s.steps = (s.seconds / sim_config.dt).round() as u64;
     s.real_time_factor = if s.wall_s > 0.0 {
         s.seconds / s.wall_s
+    } else {
+        0.0
+    };
+    s.tracker_us_per_tick = if tracker_ticks > 0 {
+        1e6 * tracker_s / tracker_ticks as f64
     } else {
         0.0
     };
