@@ -2,12 +2,14 @@
 //! wbumi: a simulation and evaluation harness for end-effector-conditioned humanoid
 //! whole-body motion generation (Whole-Body UMI) on the Unitree G1.
 //!
-//! Modules follow the data flow: [`robot`] → [`motion`] → [`control`] → [`sim`] → [`bench`].
+//! Modules follow the data flow: [`robot`] → [`motion`] → [`generator`] → [`control`] →
+//! [`sim`] → [`bench`] → [`log`].
 //! The paper's metrics live in the `wbumi-metrics` crate (`metrics/`).
 
 pub mod bench;
 pub mod control;
 pub mod generator;
+pub mod log;
 pub mod motion;
 pub mod robot;
 pub mod sim;

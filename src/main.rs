@@ -110,6 +110,9 @@ enum Cmd {
         /// Limit the simulated seconds.
         #[arg(long)]
         seconds: Option<f64>,
+        /// Record the rollout to this MCAP file (Foxglove frame transforms + JSON channels).
+        #[arg(long)]
+        mcap: Option<PathBuf>,
         #[command(flatten)]
         physics: PhysicsArgs,
     },
@@ -317,6 +320,7 @@ fn main() -> Result<()> {
             motion,
             fps,
             seconds,
+            mcap,
             physics,
         } => {
             let (model, table) = load_default()?;
@@ -327,7 +331,29 @@ fn main() -> Result<()> {
                 seconds: seconds.unwrap_or(f64::INFINITY),
                 ..Default::default()
             };
-            let (s, dz) = episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
+            let mut recorder = match &mcap {
+                Some(p) => Some(wbumi::log::McapRecorder::create(p, &model)?),
+                None => None,
+            };
+            let (s, dz) = episode::replay_observed(
+                &model,
+                &table,
+                &cfg,
+                tracker.as_mut(),
+                &clip,
+                &opts,
+                &mut |tick| {
+                    if let Some(r) = recorder.as_mut() {
+                        r.record(&tick);
+                    }
+                },
+            )?;
+            if let (Some(r), Some(p)) = (recorder, &mcap) {
+                r.finish()?;
+                if !physics.json {
+                    println!("recorded {}", p.display());
+                }
+            }
             if !physics.json {
                 println!("{}: {} frames at {} fps ({:.2} s); root shifted {:+.4} m to put the lowest sole on the ground", clip.name, clip.len(), clip.fps, clip.duration(), dz);
             }

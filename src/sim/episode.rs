@@ -6,6 +6,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Vector3};
 
 use super::{RobotSim, SimConfig, SimError};
+use crate::control::MeasuredState;
 use crate::control::{pd_law_torque, Tracker};
 use crate::motion::{Motion, Reference};
 use crate::robot::{ActuatorTable, Configuration, RobotModel};
@@ -110,6 +111,19 @@ fn tilt_deg(base: &Isometry3<f64>) -> f64 {
     z.z.clamp(-1.0, 1.0).acos().to_degrees()
 }
 
+/// What an episode observer sees at each control tick (after the tick's physics steps the
+/// state is measured anew on the next tick).
+pub struct TickRecord<'a> {
+    /// The measured state at the start of the tick.
+    pub measured: &'a MeasuredState,
+    /// The reference for the tick.
+    pub reference: &'a Reference,
+    /// The command sent.
+    pub command: &'a crate::control::JointCommand,
+    /// Robot-ground contacts of the last physics step.
+    pub contacts: Vec<super::ContactPoint>,
+}
+
 /// Runs a tracker against `reference(t)` from `initial`. A physics blow-up ends the episode
 /// with `error` set (and `fell`), never a panic.
 pub fn run_episode(
@@ -121,6 +135,32 @@ pub fn run_episode(
     reference: &dyn Fn(f64) -> Reference,
     follow_root: bool,
     opts: &EpisodeOptions,
+) -> Result<EpisodeSummary, SimError> {
+    run_episode_observed(
+        model,
+        table,
+        sim_config,
+        tracker,
+        initial,
+        reference,
+        follow_root,
+        opts,
+        &mut |_| {},
+    )
+}
+
+/// [`run_episode`] with an observer called at every control tick (for logging).
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode_observed(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    sim_config: &SimConfig,
+    tracker: &mut dyn Tracker,
+    initial: &Configuration,
+    reference: &dyn Fn(f64) -> Reference,
+    follow_root: bool,
+    opts: &EpisodeOptions,
+    observer: &mut dyn FnMut(TickRecord<'_>),
 ) -> Result<EpisodeSummary, SimError> {
     let ratio = 1.0 / (opts.control_hz * sim_config.dt);
     let steps_per_tick = ratio.round() as usize;
@@ -206,6 +246,12 @@ pub fn run_episode(
                 s.max_torque_ratio = s.max_torque_ratio.max(ratio);
             }
         }
+        observer(TickRecord {
+            measured: &measured,
+            reference: &r,
+            command: &cmd,
+            contacts: sim.ground_contacts(),
+        });
         sim.apply_command(&cmd);
         for _ in 0..steps_per_tick {
             if let Err(e) = sim.step() {
@@ -304,6 +350,19 @@ pub fn replay(
     motion: &Motion,
     opts: &EpisodeOptions,
 ) -> Result<(EpisodeSummary, f64), SimError> {
+    replay_observed(model, table, sim_config, tracker, motion, opts, &mut |_| {})
+}
+
+/// [`replay`] with an observer at every control tick.
+pub fn replay_observed(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    sim_config: &SimConfig,
+    tracker: &mut dyn Tracker,
+    motion: &Motion,
+    opts: &EpisodeOptions,
+    observer: &mut dyn FnMut(TickRecord<'_>),
+) -> Result<(EpisodeSummary, f64), SimError> {
     let mut initial = motion.frame(0);
     let dz = ground_height_offset(model, &initial);
     initial.base.translation.vector.z += dz;
@@ -314,8 +373,8 @@ pub fn replay(
     };
     let mut o = opts.clone();
     o.seconds = o.seconds.min(motion.duration());
-    let s = run_episode(
-        model, table, sim_config, tracker, &initial, &reference, true, &o,
+    let s = run_episode_observed(
+        model, table, sim_config, tracker, &initial, &reference, true, &o, observer,
     )?;
     Ok((s, dz))
 }

@@ -175,6 +175,15 @@ fn from_vec(v: Vector) -> Vector3<f64> {
     Vector3::new(v.x as f64, v.y as f64, v.z as f64)
 }
 
+/// A robot-ground contact point.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ContactPoint {
+    /// World position (m).
+    pub position: Vector3<f64>,
+    /// Normal force (N).
+    pub normal_force_n: f64,
+}
+
 /// One moving body of the simulation: a link with a degree of freedom (or the root) plus the
 /// fixed links merged into it.
 #[derive(Debug, Clone)]
@@ -605,6 +614,37 @@ impl RobotSim {
             }
         }
         n
+    }
+
+    /// Robot-ground contact points of the last step: world position and normal force (N,
+    /// the contact impulse over the step).
+    pub fn ground_contacts(&self) -> Vec<ContactPoint> {
+        let mut out = Vec::new();
+        for pair in self.world.narrow_phase.contact_pairs_with(self.ground) {
+            let ground_first = pair.collider1 == self.ground;
+            let other = if ground_first {
+                pair.collider2
+            } else {
+                pair.collider1
+            };
+            let Some(co) = self.world.colliders.get(other) else {
+                continue;
+            };
+            let pose = co.position();
+            for m in pair.manifolds() {
+                for p in &m.points {
+                    if p.data.impulse <= 0.0 {
+                        continue;
+                    }
+                    let local = if ground_first { p.local_p2 } else { p.local_p1 };
+                    out.push(ContactPoint {
+                        position: from_vec(pose.transform_point(local)),
+                        normal_force_n: p.data.impulse as f64 / self.config.dt,
+                    });
+                }
+            }
+        }
+        out
     }
 
     /// Total mass of the robot's rapier bodies (kg); equals the model's after the first step.

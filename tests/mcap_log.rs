@@ -1,0 +1,94 @@
+//! MCAP recordings read back with the `mcap` crate: channels, schemas, counts, timestamps,
+//! and decodable payloads (protobuf frame transforms, JSON channels).
+
+use std::collections::BTreeMap;
+
+use prost::Message;
+use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
+use wbumi::log::mcap::{FrameTransforms, TOPICS};
+use wbumi::log::McapRecorder;
+use wbumi::robot::load_g1;
+use wbumi::sim::episode::{self, EpisodeOptions};
+use wbumi::sim::SimConfig;
+
+#[test]
+fn a_recorded_replay_reads_back() {
+    let (model, table) = load_g1().unwrap();
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    let clip = synth.clip(9, 0).unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-mcap-{}", std::process::id()));
+    let path = dir.join("rollout.mcap");
+    let mut rec = McapRecorder::create(&path, &model).unwrap();
+    let mut tracker = make_tracker(
+        TrackerKind::Pd,
+        &model,
+        &table,
+        GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    let opts = EpisodeOptions {
+        seconds: 1.0,
+        ..Default::default()
+    };
+    let mut ticks = 0usize;
+    episode::replay_observed(
+        &model,
+        &table,
+        &SimConfig::fast(),
+        tracker.as_mut(),
+        &clip,
+        &opts,
+        &mut |t| {
+            rec.record(&t);
+            ticks += 1;
+        },
+    )
+    .unwrap();
+    rec.finish().unwrap();
+    assert_eq!(ticks, 50);
+
+    let bytes = std::fs::read(&path).unwrap();
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    let mut last: BTreeMap<String, u64> = BTreeMap::new();
+    let mut schemas: BTreeMap<String, String> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let topic = m.channel.topic.clone();
+        let schema = m.channel.schema.as_ref().unwrap();
+        schemas.insert(topic.clone(), schema.name.clone());
+        if let Some(&prev) = last.get(&topic) {
+            assert!(m.log_time > prev, "{topic}: timestamps must increase");
+        }
+        last.insert(topic.clone(), m.log_time);
+        *counts.entry(topic.clone()).or_default() += 1;
+        match topic.as_str() {
+            "/tf" | "/tf_reference" => {
+                assert_eq!(m.channel.message_encoding, "protobuf");
+                let tf = FrameTransforms::decode(m.data.as_ref()).unwrap();
+                assert_eq!(tf.transforms.len(), model.links.len());
+                assert!(tf.transforms.iter().all(|t| t.parent_frame_id == "world"));
+                let prefix = if topic == "/tf" {
+                    "robot/"
+                } else {
+                    "reference/"
+                };
+                assert!(tf.transforms[0].child_frame_id.starts_with(prefix));
+            }
+            _ => {
+                assert_eq!(m.channel.message_encoding, "json");
+                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+                assert!(v["time_s"].is_number());
+                if topic == "/joint_states" {
+                    assert_eq!(v["q"].as_array().unwrap().len(), 29);
+                }
+            }
+        }
+    }
+    for t in TOPICS {
+        assert_eq!(counts.get(t).copied(), Some(50), "{t}: {counts:?}");
+    }
+    assert_eq!(schemas["/tf"], "foxglove.FrameTransforms");
+    assert_eq!(schemas["/joint_states"], "wbumi.JointStates");
+    std::fs::remove_dir_all(&dir).ok();
+}
