@@ -113,6 +113,9 @@ enum Cmd {
         /// Record the rollout to this MCAP file (Foxglove frame transforms + JSON channels).
         #[arg(long)]
         mcap: Option<PathBuf>,
+        /// Record the rollout to this Rerun .rrd file (needs the `rerun` cargo feature).
+        #[arg(long)]
+        rerun: Option<PathBuf>,
         #[command(flatten)]
         physics: PhysicsArgs,
     },
@@ -321,6 +324,7 @@ fn main() -> Result<()> {
             fps,
             seconds,
             mcap,
+            rerun,
             physics,
         } => {
             let (model, table) = load_default()?;
@@ -335,6 +339,17 @@ fn main() -> Result<()> {
                 Some(p) => Some(wbumi::log::McapRecorder::create(p, &model)?),
                 None => None,
             };
+            #[cfg(feature = "rerun")]
+            let mut rrd = match &rerun {
+                Some(p) => Some(wbumi::log::rerun_rrd::RerunRecorder::create(p, &model)?),
+                None => None,
+            };
+            #[cfg(not(feature = "rerun"))]
+            if rerun.is_some() {
+                bail!("--rerun: this wbumi was built without the `rerun` feature (cargo build --release --features rerun); --mcap recordings open in Rerun too");
+            }
+            #[allow(unused_mut)]
+            let mut rrd_error: Option<wbumi::log::LogError> = None;
             let (s, dz) = episode::replay_observed(
                 &model,
                 &table,
@@ -346,9 +361,25 @@ fn main() -> Result<()> {
                     if let Some(r) = recorder.as_mut() {
                         r.record(&tick);
                     }
+                    #[cfg(feature = "rerun")]
+                    if let Some(r) = rrd.as_mut() {
+                        if let Err(e) = r.record(&tick) {
+                            rrd_error.get_or_insert(e);
+                        }
+                    }
                 },
             )?;
+            if let Some(e) = rrd_error {
+                return Err(e.into());
+            }
             if let (Some(r), Some(p)) = (recorder, &mcap) {
+                r.finish()?;
+                if !physics.json {
+                    println!("recorded {}", p.display());
+                }
+            }
+            #[cfg(feature = "rerun")]
+            if let (Some(r), Some(p)) = (rrd, &rerun) {
                 r.finish()?;
                 if !physics.json {
                     println!("recorded {}", p.display());

@@ -1,0 +1,191 @@
+//! Rerun recordings (`.rrd`), behind the `rerun` cargo feature.
+//!
+//! Entities, on the `sim_time` timeline:
+//! - `world/robot/<link>`: the executed robot, one transform per link and tick, with the
+//!   model's primitive shapes logged once (static) as children;
+//! - `world/reference/<link>`: the reference ("ghost") robot, translucent;
+//! - `world/contacts`: robot-ground contact points, radius growing with the normal force;
+//! - `plots/...`: pelvis height, tilt, root-relative MPJPE, and `q` vs `q_ref` of the left
+//!   ankle roll and knee (the paper's reference-vs-execution plot).
+
+use std::path::Path;
+
+use super::mcap::LogError;
+use crate::robot::{Geometry, RobotModel};
+use crate::sim::episode::TickRecord;
+
+/// Writes the ticks of an episode to a Rerun `.rrd` file.
+pub struct RerunRecorder {
+    rec: rerun::RecordingStream,
+    model: RobotModel,
+    file: String,
+    plotted: Vec<(usize, String)>,
+}
+
+fn err(file: &str, e: impl std::fmt::Display) -> LogError {
+    LogError::Mcap {
+        file: file.to_string(),
+        message: format!("rerun: {e}"),
+    }
+}
+
+fn pose_transform(p: &nalgebra::Isometry3<f64>) -> rerun::Transform3D {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    rerun::Transform3D::from_translation_rotation(
+        [t.x as f32, t.y as f32, t.z as f32],
+        rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
+    )
+}
+
+impl RerunRecorder {
+    /// Creates the file and logs the robot's and the ghost's shapes.
+    pub fn create(path: &Path, model: &RobotModel) -> Result<Self, LogError> {
+        let file = path.display().to_string();
+        if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(d).map_err(|source| LogError::Io {
+                file: file.clone(),
+                source,
+            })?;
+        }
+        let rec = rerun::RecordingStreamBuilder::new("wbumi")
+            .save(path)
+            .map_err(|e| err(&file, e))?;
+        for (prefix, alpha) in [("world/robot", 255u8), ("world/reference", 70u8)] {
+            for link in &model.links {
+                for (i, shape) in link.visuals.iter().enumerate() {
+                    let entity = format!("{prefix}/{}/shape_{i}", link.name);
+                    let rgba = shape.rgba.unwrap_or([0.6, 0.6, 0.6, 1.0]);
+                    let color = if prefix.ends_with("reference") {
+                        rerun::Color::from_unmultiplied_rgba(80, 160, 255, alpha)
+                    } else {
+                        rerun::Color::from_unmultiplied_rgba(
+                            (rgba[0] * 255.0) as u8,
+                            (rgba[1] * 255.0) as u8,
+                            (rgba[2] * 255.0) as u8,
+                            alpha,
+                        )
+                    };
+                    rec.log_static(entity.as_str(), &pose_transform(&shape.origin))
+                        .map_err(|e| err(&file, e))?;
+                    let r = match &shape.geometry {
+                        Geometry::Box { half_extents: h } => rec.log_static(
+                            entity.as_str(),
+                            &rerun::Boxes3D::from_half_sizes([[
+                                h.x as f32, h.y as f32, h.z as f32,
+                            ]])
+                            .with_colors([color]),
+                        ),
+                        Geometry::Sphere { radius } => rec.log_static(
+                            entity.as_str(),
+                            &rerun::Ellipsoids3D::from_radii([*radius as f32]).with_colors([color]),
+                        ),
+                        Geometry::Capsule { radius, length } => rec.log_static(
+                            entity.as_str(),
+                            &rerun::Capsules3D::from_lengths_and_radii(
+                                [*length as f32],
+                                [*radius as f32],
+                            )
+                            .with_translations([[0.0, 0.0, -(*length as f32) / 2.0]])
+                            .with_colors([color]),
+                        ),
+                        Geometry::Cylinder { radius, length } => rec.log_static(
+                            entity.as_str(),
+                            &rerun::Cylinders3D::from_lengths_and_radii(
+                                [*length as f32],
+                                [*radius as f32],
+                            )
+                            .with_colors([color]),
+                        ),
+                        Geometry::Mesh { .. } => Ok(()),
+                    };
+                    r.map_err(|e| err(&file, e))?;
+                }
+            }
+        }
+        let plotted = ["left_ankle_roll_joint", "left_knee_joint"]
+            .iter()
+            .filter_map(|n| model.dof_index(n).map(|d| (d, n.to_string())))
+            .collect();
+        Ok(Self {
+            rec,
+            model: model.clone(),
+            file,
+            plotted,
+        })
+    }
+
+    /// Records one control tick.
+    pub fn record(&mut self, tick: &TickRecord<'_>) -> Result<(), LogError> {
+        let f = &self.file;
+        self.rec.set_duration_secs("sim_time", tick.measured.time);
+        for (prefix, cfg) in [
+            ("world/robot", &tick.measured.config),
+            ("world/reference", &tick.reference.config),
+        ] {
+            let fk = self.model.forward_kinematics(cfg);
+            for (link, pose) in self.model.links.iter().zip(&fk.poses) {
+                self.rec
+                    .log(format!("{prefix}/{}", link.name), &pose_transform(pose))
+                    .map_err(|e| err(f, e))?;
+            }
+        }
+        let pts: Vec<[f32; 3]> = tick
+            .contacts
+            .iter()
+            .map(|c| {
+                [
+                    c.position.x as f32,
+                    c.position.y as f32,
+                    c.position.z as f32,
+                ]
+            })
+            .collect();
+        let radii: Vec<f32> = tick
+            .contacts
+            .iter()
+            .map(|c| 0.005 + (c.normal_force_n as f32 / 2000.0).min(0.03))
+            .collect();
+        self.rec
+            .log(
+                "world/contacts",
+                &rerun::Points3D::new(pts).with_radii(radii),
+            )
+            .map_err(|e| err(f, e))?;
+        let base = tick.measured.config.base;
+        let tilt = (base.rotation * nalgebra::Vector3::z())
+            .z
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        self.rec
+            .log(
+                "plots/pelvis_height_m",
+                &rerun::Scalars::single(base.translation.vector.z),
+            )
+            .map_err(|e| err(f, e))?;
+        self.rec
+            .log("plots/tilt_deg", &rerun::Scalars::single(tilt))
+            .map_err(|e| err(f, e))?;
+        for (d, name) in &self.plotted {
+            self.rec
+                .log(
+                    format!("plots/{name}/q"),
+                    &rerun::Scalars::single(tick.measured.config.q[*d]),
+                )
+                .map_err(|e| err(f, e))?;
+            self.rec
+                .log(
+                    format!("plots/{name}/q_ref"),
+                    &rerun::Scalars::single(tick.reference.config.q[*d]),
+                )
+                .map_err(|e| err(f, e))?;
+        }
+        Ok(())
+    }
+
+    /// Flushes the file.
+    pub fn finish(self) -> Result<(), LogError> {
+        self.rec.flush_blocking().map_err(|e| err(&self.file, e))
+    }
+}

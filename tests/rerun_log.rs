@@ -1,0 +1,47 @@
+//! The `.rrd` recording is written and non-empty (needs `--features rerun`).
+#![cfg(feature = "rerun")]
+
+use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
+use wbumi::log::rerun_rrd::RerunRecorder;
+use wbumi::robot::load_g1;
+use wbumi::sim::episode::{self, EpisodeOptions};
+use wbumi::sim::SimConfig;
+
+#[test]
+fn a_replay_is_recorded_to_rrd() {
+    let (model, table) = load_g1().unwrap();
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    let clip = synth.clip(9, 1).unwrap();
+    let path = std::env::temp_dir().join(format!("wbumi-rrd-{}/rollout.rrd", std::process::id()));
+    let mut rec = RerunRecorder::create(&path, &model).unwrap();
+    let mut tracker = make_tracker(
+        TrackerKind::Pd,
+        &model,
+        &table,
+        GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    let opts = EpisodeOptions {
+        seconds: 0.5,
+        ..Default::default()
+    };
+    episode::replay_observed(
+        &model,
+        &table,
+        &SimConfig::fast(),
+        tracker.as_mut(),
+        &clip,
+        &opts,
+        &mut |t| {
+            rec.record(&t).unwrap();
+        },
+    )
+    .unwrap();
+    rec.finish().unwrap();
+    let len = std::fs::metadata(&path).unwrap().len();
+    assert!(len > 10_000, "{} has {len} bytes", path.display());
+    let head = std::fs::read(&path).unwrap();
+    assert_eq!(&head[..4], b"RRF2", "rrd magic");
+    std::fs::remove_dir_all(path.parent().unwrap()).ok();
+}
