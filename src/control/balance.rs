@@ -131,8 +131,8 @@ impl BalanceTracker {
         })
     }
 
-    fn fallback(&self, reference: &Reference, measured: &MeasuredState) -> JointCommand {
-        let _ = measured;
+    /// Plain PD on the reference (no stance, or the IK failed).
+    fn fallback(&self, reference: &Reference) -> JointCommand {
         JointCommand {
             q: reference.config.q.clone(),
             qd: reference.qd.clone(),
@@ -170,7 +170,7 @@ impl Tracker for BalanceTracker {
             .map_or(Vector3::zeros(), |p| (com_ref_raw - p) / self.control_dt);
         self.prev_ref_com = Some(com_ref_raw);
         if stance.is_empty() {
-            return self.fallback(reference, measured);
+            return self.fallback(reference);
         }
         // anchor the reference on the measured stance soles (horizontal offset)
         let mut offset = Vector2::zeros();
@@ -250,7 +250,7 @@ impl Tracker for BalanceTracker {
             .solve_frame(&start, self.control_dt, &targets, g.ik_iterations);
         let q_cmd = match solved {
             Ok(c) if c.q.iter().all(|x| x.is_finite()) => c.q,
-            _ => return self.fallback(reference, measured),
+            _ => return self.fallback(reference),
         };
         let contacts: Vec<usize> = stance.iter().map(|&s| self.soles[s]).collect();
         let cmd_cfg = Configuration {

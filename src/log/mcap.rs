@@ -22,7 +22,7 @@ use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
 
 use crate::robot::RobotModel;
-use crate::sim::episode::TickRecord;
+use crate::sim::episode::{frame_mpjpe_root_relative_cm, tilt_deg, TickRecord};
 
 /// Errors while recording.
 #[derive(Debug, thiserror::Error)]
@@ -466,27 +466,13 @@ impl<W: Write + Seek> McapRecorder<W> {
             ns,
             &serde_json::to_vec(&contacts).expect("json"),
         );
-        let a = self.model.forward_kinematics(&tick.measured.config);
-        let b = self.model.forward_kinematics(&tick.reference.config);
-        let (ra, rb) = (a.poses[0].translation.vector, b.poses[0].translation.vector);
-        let massive: Vec<usize> = (0..self.model.links.len())
-            .filter(|&i| self.model.links[i].mass > 0.01)
-            .collect();
-        let mpjpe = 100.0
-            * massive
-                .iter()
-                .map(|&i| {
-                    ((a.poses[i].translation.vector - ra) - (b.poses[i].translation.vector - rb))
-                        .norm()
-                })
-                .sum::<f64>()
-            / massive.len().max(1) as f64;
+        let mpjpe = frame_mpjpe_root_relative_cm(
+            &self.model,
+            &tick.measured.config,
+            &tick.reference.config,
+        );
         let base = tick.measured.config.base;
-        let tilt = (base.rotation * nalgebra::Vector3::z())
-            .z
-            .clamp(-1.0, 1.0)
-            .acos()
-            .to_degrees();
+        let tilt = tilt_deg(&base);
         let metrics = serde_json::json!({
             "time_s": t, "pelvis_height_m": base.translation.vector.z, "tilt_deg": tilt, "mpjpe_root_relative_cm": mpjpe,
         });

@@ -76,6 +76,26 @@ fn joint_motion(kind: JointKind, axis: &nalgebra::Unit<Vector3<f64>>, q: f64) ->
     }
 }
 
+/// Writes the linear rows of the floating-base columns for a point at `r` from the root:
+/// `[I, -[r]x]` (identity for the root's linear velocity, `w x r` for its angular velocity).
+fn write_base_linear_columns<R, S>(
+    jac: &mut nalgebra::Matrix<f64, R, nalgebra::Dyn, S>,
+    r: &Vector3<f64>,
+) where
+    R: nalgebra::Dim,
+    S: nalgebra::StorageMut<f64, R, nalgebra::Dyn>,
+{
+    for i in 0..3 {
+        jac[(i, i)] = 1.0;
+    }
+    jac[(0, 4)] = r.z;
+    jac[(0, 5)] = -r.y;
+    jac[(1, 3)] = -r.z;
+    jac[(1, 5)] = r.x;
+    jac[(2, 3)] = r.y;
+    jac[(2, 4)] = -r.x;
+}
+
 impl RobotModel {
     /// World poses of all links for `cfg` (one pass, parents before children).
     pub fn forward_kinematics(&self, cfg: &Configuration) -> LinkPoses {
@@ -122,19 +142,11 @@ impl RobotModel {
         jac.fill(0.0);
         let p = fk.poses[link] * Point3::from(*offset);
         let root = fk.poses[0].translation.vector;
-        let r = p.coords - root;
         // base: v_p = v_root + w x (p - root)
+        write_base_linear_columns(jac, &(p.coords - root));
         for i in 0..3 {
-            jac[(i, i)] = 1.0;
             jac[(3 + i, 3 + i)] = 1.0;
         }
-        // -[r]x
-        jac[(0, 4)] = r.z;
-        jac[(0, 5)] = -r.y;
-        jac[(1, 3)] = -r.z;
-        jac[(1, 5)] = r.x;
-        jac[(2, 3)] = r.y;
-        jac[(2, 4)] = -r.x;
         let mut l = link;
         while let Some(j) = self.links[l].parent_joint {
             let joint = &self.joints[j];
@@ -204,16 +216,7 @@ impl RobotModel {
             }
         }
         let com = first[0] / total;
-        let r = com - fk.poses[0].translation.vector;
-        for i in 0..3 {
-            jac[(i, i)] = 1.0;
-        }
-        jac[(0, 4)] = r.z;
-        jac[(0, 5)] = -r.y;
-        jac[(1, 3)] = -r.z;
-        jac[(1, 5)] = r.x;
-        jac[(2, 3)] = r.y;
-        jac[(2, 4)] = -r.x;
+        write_base_linear_columns(&mut jac, &(com - fk.poses[0].translation.vector));
         for joint in &self.joints {
             let Some(d) = joint.dof else { continue };
             let c = joint.child_link;

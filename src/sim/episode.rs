@@ -106,7 +106,35 @@ pub struct EpisodeSummary {
 
 pub use crate::robot::standing::{ground_height_offset, standing_configuration};
 
-fn tilt_deg(base: &Isometry3<f64>) -> f64 {
+/// Positions (m) of the links that carry mass (> 10 g), the bodies of every MPJPE in wbumi.
+pub fn massive_link_positions(model: &RobotModel, cfg: &Configuration) -> Vec<Vector3<f64>> {
+    let fk = model.forward_kinematics(cfg);
+    model
+        .links
+        .iter()
+        .zip(&fk.poses)
+        .filter(|(l, _)| l.mass > 0.01)
+        .map(|(_, p)| p.translation.vector)
+        .collect()
+}
+
+/// Root-relative MPJPE (cm) of one executed frame against its reference frame, over the
+/// massive links, by the metrics crate's definition. The root (pelvis) is the first link.
+pub fn frame_mpjpe_root_relative_cm(
+    model: &RobotModel,
+    executed: &Configuration,
+    reference: &Configuration,
+) -> f64 {
+    let a = massive_link_positions(model, executed);
+    let b = massive_link_positions(model, reference);
+    crate::metrics::pose::mpjpe_root_relative_cm(&[b], &[a], 0)
+        .ok()
+        .and_then(|v| v.first().copied())
+        .unwrap_or(f64::NAN)
+}
+
+/// The angle (deg) between the pelvis z axis and the world z axis.
+pub fn tilt_deg(base: &Isometry3<f64>) -> f64 {
     let z = base.rotation * Vector3::z();
     z.z.clamp(-1.0, 1.0).acos().to_degrees()
 }
@@ -200,9 +228,6 @@ pub fn run_episode_observed(
         tracker_us_per_tick: 0.0,
         real_time_factor: 0.0,
     };
-    let bodies: Vec<usize> = (0..model.links.len())
-        .filter(|&i| model.links[i].mass > 0.01)
-        .collect();
     let mut tracker_s = 0.0;
     let mut tracker_ticks = 0usize;
     let mut mpjpe_sum = 0.0;
@@ -220,21 +245,8 @@ pub fn run_episode_observed(
             sq_err += (q - qr).powi(2);
             n_err += 1;
         }
-        {
-            let a = model.forward_kinematics(&measured.config);
-            let b = model.forward_kinematics(&r.config);
-            let (ra, rb) = (a.poses[0].translation.vector, b.poses[0].translation.vector);
-            let e: f64 = bodies
-                .iter()
-                .map(|&i| {
-                    ((a.poses[i].translation.vector - ra) - (b.poses[i].translation.vector - rb))
-                        .norm()
-                })
-                .sum::<f64>()
-                / bodies.len().max(1) as f64;
-            mpjpe_sum += 100.0 * e;
-            mpjpe_n += 1;
-        }
+        mpjpe_sum += frame_mpjpe_root_relative_cm(model, &measured.config, &r.config);
+        mpjpe_n += 1;
         let t_cmd = Instant::now();
         let cmd = tracker.command(&r, &measured);
         tracker_s += t_cmd.elapsed().as_secs_f64();
