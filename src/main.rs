@@ -41,6 +41,10 @@ struct PhysicsArgs {
     /// support), upper-body (gravity of the waist and arm subtrees) or off.
     #[arg(long, value_enum, default_value = "stance")]
     gravity_ff: GravityFeedForward,
+    /// ROOT ASSIST: hold the pelvis on the reference root with a virtual spring-damper (an
+    /// external wrench no real robot has; its force is reported). For kinematic plausibility only.
+    #[arg(long)]
+    root_assist: bool,
     /// Tracker: pd (joint PD + feed-forward) or balance (IK stabilizer with DCM feedback).
     #[arg(long, value_enum, default_value = "pd")]
     tracker: TrackerKind,
@@ -236,6 +240,12 @@ fn print_episode(what: &str, s: &EpisodeSummary, json: bool) -> Result<()> {
         ),
         _ => println!("  stayed up"),
     }
+    if s.root_assist {
+        println!(
+            "  ROOT ASSIST ON: an external spring-damper held the pelvis (force mean {:.1} N, max {:.1} N)",
+            s.root_assist_mean_force_n, s.root_assist_max_force_n
+        );
+    }
     println!(
         "  wall {:.2} s, real-time factor {:.2}, tracker {:.1} us per control tick",
         s.wall_s, s.real_time_factor, s.tracker_us_per_tick
@@ -333,6 +343,7 @@ fn main() -> Result<()> {
             let mut tracker = physics.tracker(&model, &table)?;
             let opts = EpisodeOptions {
                 seconds: seconds.unwrap_or(f64::INFINITY),
+                root_assist: physics.root_assist.then(Default::default),
                 ..Default::default()
             };
             let mut recorder = match &mcap {

@@ -164,3 +164,52 @@ fn balance_tracker_holds_stance_and_a_slow_weight_shift() {
     assert!(!s.fell, "{}: fell at {:?}", clip.name, s.fall_time_s);
     assert!(s.max_torque_ratio <= 1.0 + 1e-12);
 }
+
+#[test]
+fn root_assist_is_off_by_default_and_reported_when_on() {
+    use wbumi::control::{make_tracker, TrackerKind};
+    use wbumi::sim::RootAssistGains;
+    let (model, table) = load_g1().unwrap();
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    let walk = (0..200)
+        .map(|i| synth.clip(4, i).unwrap())
+        .find(|m| m.category.as_deref() == Some("carry_walk"))
+        .expect("a walk among 200 clips");
+    let run = |assist: Option<RootAssistGains>| {
+        let mut tracker = make_tracker(
+            TrackerKind::Pd,
+            &model,
+            &table,
+            GravityFeedForward::Stance,
+            0.02,
+        )
+        .unwrap();
+        let opts = EpisodeOptions {
+            seconds: 8.0,
+            root_assist: assist,
+            ..Default::default()
+        };
+        episode::replay(
+            &model,
+            &table,
+            &SimConfig::accurate(),
+            tracker.as_mut(),
+            &walk,
+            &opts,
+        )
+        .unwrap()
+        .0
+    };
+    assert!(EpisodeOptions::default().root_assist.is_none());
+    let plain = run(None);
+    assert!(!plain.root_assist && plain.root_assist_max_force_n == 0.0);
+    let held = run(Some(RootAssistGains::default()));
+    assert!(
+        held.root_assist && held.root_assist_mean_force_n > 1.0,
+        "{held:?}"
+    );
+    assert!(
+        !held.fell,
+        "with the assist the walk plays through: {held:?}"
+    );
+}

@@ -40,6 +40,9 @@ pub struct EpisodeOptions {
     pub seconds: f64,
     /// Stop at the first fall (the figures then cover the time before it).
     pub stop_at_fall: bool,
+    /// Root assist: a virtual spring-damper pulling the pelvis to the reference root, an
+    /// external wrench no real robot has. Off by default; reported when on.
+    pub root_assist: Option<super::RootAssistGains>,
 }
 
 impl Default for EpisodeOptions {
@@ -48,6 +51,7 @@ impl Default for EpisodeOptions {
             control_hz: 50.0,
             seconds: 10.0,
             stop_at_fall: true,
+            root_assist: None,
         }
     }
 }
@@ -94,6 +98,12 @@ pub struct EpisodeSummary {
     pub mean_torque_ratio: f64,
     /// Largest |PD torque| / effort limit.
     pub max_torque_ratio: f64,
+    /// Whether the root assist was on (then the robot was held by an external wrench).
+    pub root_assist: bool,
+    /// Mean root assist force magnitude (N); 0 without assist.
+    pub root_assist_mean_force_n: f64,
+    /// Largest root assist force magnitude (N).
+    pub root_assist_max_force_n: f64,
     /// Set when physics diverged; the episode is then failed.
     pub error: Option<String>,
     /// Wall time of the physics and control loop (s).
@@ -223,11 +233,15 @@ pub fn run_episode_observed(
         fall_time_s: None,
         mean_torque_ratio: 0.0,
         max_torque_ratio: 0.0,
+        root_assist: opts.root_assist.is_some(),
+        root_assist_mean_force_n: 0.0,
+        root_assist_max_force_n: 0.0,
         error: None,
         wall_s: 0.0,
         tracker_us_per_tick: 0.0,
         real_time_factor: 0.0,
     };
+    let mut assist_sum = 0.0;
     let mut tracker_s = 0.0;
     let mut tracker_ticks = 0usize;
     let mut mpjpe_sum = 0.0;
@@ -266,6 +280,13 @@ pub fn run_episode_observed(
         });
         sim.apply_command(&cmd);
         for _ in 0..steps_per_tick {
+            // the assist is recomputed every physics step (held over a whole tick, its
+            // damping would be an explicit 20 ms integration and go unstable)
+            if let Some(g) = &opts.root_assist {
+                let (f, _) = sim.set_root_assist(&r.config.base, g);
+                assist_sum += f.norm() / steps_per_tick as f64;
+                s.root_assist_max_force_n = s.root_assist_max_force_n.max(f.norm());
+            }
             if let Err(e) = sim.step() {
                 s.error = Some(e.to_string());
                 s.fell = true;
@@ -301,6 +322,11 @@ pub fn run_episode_observed(
     s.steps = (s.seconds / sim_config.dt).round() as u64;
     s.real_time_factor = if s.wall_s > 0.0 {
         s.seconds / s.wall_s
+    } else {
+        0.0
+    };
+    s.root_assist_mean_force_n = if tracker_ticks > 0 {
+        assist_sum / tracker_ticks as f64
     } else {
         0.0
     };

@@ -175,6 +175,30 @@ fn from_vec(v: Vector) -> Vector3<f64> {
     Vector3::new(v.x as f64, v.y as f64, v.z as f64)
 }
 
+/// Gains of the root assist spring-damper (see [`RobotSim::set_root_assist`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RootAssistGains {
+    /// Position stiffness (N/m).
+    pub kp_n_m: f64,
+    /// Linear damping (N·s/m).
+    pub kd_n_s_m: f64,
+    /// Orientation stiffness (N·m/rad).
+    pub kp_nm_rad: f64,
+    /// Angular damping (N·m·s/rad).
+    pub kd_nms_rad: f64,
+}
+
+impl Default for RootAssistGains {
+    fn default() -> Self {
+        Self {
+            kp_n_m: 3000.0,
+            kd_n_s_m: 200.0,
+            kp_nm_rad: 300.0,
+            kd_nms_rad: 10.0,
+        }
+    }
+}
+
 /// A robot-ground contact point.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct ContactPoint {
@@ -531,6 +555,37 @@ impl RobotSim {
                 .data
                 .set_motor_max_force(axis, self.effort[d] as f32);
         }
+    }
+
+    /// Sets a virtual spring-damper on the root (pelvis) towards `target` ("root assist":
+    /// an external wrench no real robot has, for users who only want kinematic plausibility).
+    /// The wrench, computed from the current state, is held until the next call (call it
+    /// every physics step); it is returned as (force N, torque N·m), world frame.
+    pub fn set_root_assist(
+        &mut self,
+        target: &Isometry3<f64>,
+        gains: &RootAssistGains,
+    ) -> (Vector3<f64>, Vector3<f64>) {
+        let root = &mut self.world.bodies[self.bodies[0].handle];
+        let pose = from_pose(root.position());
+        let p = pose.translation.vector;
+        let v = from_vec(root.velocity_at_point(root.translation()));
+        let w = from_vec(root.angvel());
+        let force = (target.translation.vector - p) * gains.kp_n_m - v * gains.kd_n_s_m;
+        let rot_err = (target.rotation * pose.rotation.inverse()).scaled_axis();
+        let torque = rot_err * gains.kp_nm_rad - w * gains.kd_nms_rad;
+        root.reset_forces(true);
+        root.reset_torques(true);
+        root.add_force_at_point(to_vec(&force), to_vec(&p), true);
+        root.add_torque(to_vec(&torque), true);
+        (force, torque)
+    }
+
+    /// Removes the root assist wrench.
+    pub fn clear_root_assist(&mut self) {
+        let root = &mut self.world.bodies[self.bodies[0].handle];
+        root.reset_forces(true);
+        root.reset_torques(true);
     }
 
     /// Advances one physics step; fails if the state is no longer finite or explodes.
