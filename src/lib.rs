@@ -2,16 +2,18 @@
 //! wbumi: a simulation and evaluation harness for end-effector-conditioned humanoid
 //! whole-body motion generation (Whole-Body UMI) on the Unitree G1.
 //!
-//! Modules follow the data flow: [`robot`] → [`motion`] → [`generator`] → [`control`] →
-//! [`sim`] → [`bench`] → [`log`].
+//! Modules follow the data flow: [`robot`] → [`motion`] → [`scenario`] → [`generator`] → [`deploy`] →
+//! [`control`] → [`sim`] → [`bench`] → [`log`].
 //! The paper's metrics live in the `wbumi-metrics` crate (`metrics/`).
 
 pub mod bench;
 pub mod control;
+pub mod deploy;
 pub mod generator;
 pub mod log;
 pub mod motion;
 pub mod robot;
+pub mod scenario;
 pub mod sim;
 
 pub use wbumi_metrics as metrics;

@@ -123,6 +123,37 @@ enum Cmd {
         #[command(flatten)]
         physics: PhysicsArgs,
     },
+    /// Run one closed-loop rollout of a scenario with a variant (bit-identical to the bench's
+    /// rollout of the same seed) and print its result; optionally record it.
+    Rollout {
+        /// Scenario name (in scenarios/) or TOML file.
+        #[arg(long)]
+        scenario: String,
+        /// Variant: ik or direct-ee.
+        #[arg(long, default_value = "ik")]
+        variant: String,
+        /// Rollout index in its bench cell (the seed is derived from it and --seed).
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        /// Suite seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Physics preset.
+        #[arg(long, default_value = "fast")]
+        physics: String,
+        /// Tracker.
+        #[arg(long, value_enum, default_value = "pd")]
+        tracker: TrackerKind,
+        /// Record to this MCAP file.
+        #[arg(long)]
+        mcap: Option<PathBuf>,
+        /// Record to this Rerun .rrd file (needs the `rerun` cargo feature).
+        #[arg(long)]
+        rerun: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Datasets: `wbumi data synth` writes labelled whole-body motion from the IK.
     Data {
         #[command(subcommand)]
@@ -400,6 +431,59 @@ fn main() -> Result<()> {
                 println!("{}: {} frames at {} fps ({:.2} s); root shifted {:+.4} m to put the lowest sole on the ground", clip.name, clip.len(), clip.fps, clip.duration(), dz);
             }
             print_episode("replay", &s, physics.json)?;
+        }
+        Cmd::Rollout {
+            scenario,
+            variant,
+            index,
+            seed,
+            physics,
+            tracker,
+            mcap,
+            rerun,
+            json,
+        } => {
+            let (model, table) = load_default()?;
+            let scenario = wbumi::scenario::find_scenario(&scenario)?;
+            let variant = wbumi::deploy::Variant::named(&variant)?;
+            let sim = SimConfig::preset(&physics)
+                .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
+            let rollout_seed = wbumi::bench::suite::rollout_seed(seed, &scenario.name, index);
+            let setup = wbumi::deploy::RolloutSetup {
+                model: &model,
+                table: &table,
+                sim: &sim,
+                tracker,
+                scenario: &scenario,
+                variant: &variant,
+                seed: rollout_seed,
+                control_hz: 50.0,
+            };
+            let mut rec = wbumi::log::RolloutRecorders::create(
+                &model,
+                &scenario,
+                mcap.as_deref(),
+                rerun.as_deref(),
+            )?;
+            let mut r = wbumi::deploy::run_rollout(
+                &setup,
+                Some(&mut |t: &wbumi::deploy::RolloutTick<'_>| rec.record(t)),
+            );
+            r.index = index;
+            for p in rec.finish()? {
+                if !json {
+                    println!("recorded {}", p.display());
+                }
+            }
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+                println!(
+                    "wall {:.2} s for {:.2} simulated s",
+                    r.wall_s, r.sim_seconds
+                );
+            }
         }
         Cmd::Data {
             command: DataCmd::Synth { hours, seed, out },

@@ -63,6 +63,13 @@ fn a_recorded_replay_reads_back() {
         last.insert(topic.clone(), m.log_time);
         *counts.entry(topic.clone()).or_default() += 1;
         match topic.as_str() {
+            "/tf_objects" => {
+                let tf = FrameTransforms::decode(m.data.as_ref()).unwrap();
+                assert!(tf
+                    .transforms
+                    .iter()
+                    .all(|t| t.child_frame_id.starts_with("objects/")));
+            }
             "/tf" | "/tf_reference" => {
                 assert_eq!(m.channel.message_encoding, "protobuf");
                 let tf = FrameTransforms::decode(m.data.as_ref()).unwrap();
@@ -85,10 +92,75 @@ fn a_recorded_replay_reads_back() {
             }
         }
     }
-    for t in TOPICS {
-        assert_eq!(counts.get(t).copied(), Some(50), "{t}: {counts:?}");
+    for t in TOPICS
+        .iter()
+        .filter(|t| !["/tf_objects", "/ee"].contains(t))
+    {
+        assert_eq!(counts.get(*t).copied(), Some(50), "{t}: {counts:?}");
     }
     assert_eq!(schemas["/tf"], "foxglove.FrameTransforms");
     assert_eq!(schemas["/joint_states"], "wbumi.JointStates");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A closed-loop rollout's recording carries every channel, the scene objects and the EE
+/// targets, once per control tick.
+#[test]
+fn a_recorded_rollout_has_every_channel() {
+    let (model, table) = load_g1().unwrap();
+    let scenario = wbumi::scenario::find_scenario("shelf_pnp").unwrap();
+    let mut scenario = scenario.clone();
+    scenario.duration_s = 1.0;
+    let variant = wbumi::deploy::Variant::named("ik").unwrap();
+    let sim = SimConfig::fast();
+    let dir = std::env::temp_dir().join(format!("wbumi-mcap-rollout-{}", std::process::id()));
+    let path = dir.join("rollout.mcap");
+    let mut rec =
+        wbumi::log::RolloutRecorders::create(&model, &scenario, Some(&path), None).unwrap();
+    let setup = wbumi::deploy::RolloutSetup {
+        model: &model,
+        table: &table,
+        sim: &sim,
+        tracker: TrackerKind::Pd,
+        scenario: &scenario,
+        variant: &variant,
+        seed: 1,
+        control_hz: 50.0,
+    };
+    let r = wbumi::deploy::run_rollout(
+        &setup,
+        Some(&mut |t: &wbumi::deploy::RolloutTick<'_>| rec.record(t)),
+    );
+    assert!(r.upright, "{r:?}");
+    assert_eq!(rec.finish().unwrap(), vec![path.clone()]);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    let mut objects = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        if m.channel.topic == "/tf_objects" {
+            objects = FrameTransforms::decode(m.data.as_ref())
+                .unwrap()
+                .transforms
+                .len();
+        }
+        if m.channel.topic == "/ee" {
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            assert_eq!(
+                v["target"]["right"]["position"].as_array().unwrap().len(),
+                3
+            );
+            assert_eq!(
+                v["look_ahead"].as_array().unwrap().len(),
+                8,
+                "8 look-ahead samples"
+            );
+        }
+    }
+    for t in TOPICS {
+        assert_eq!(counts.get(t).copied(), Some(50), "{t}: {counts:?}");
+    }
+    assert_eq!(objects, scenario.objects.len());
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -43,6 +43,14 @@ pub enum LogError {
         /// The error.
         source: std::io::Error,
     },
+    /// A recording format this build does not include.
+    #[error("{file}: {message}")]
+    Feature {
+        /// The file asked for.
+        file: String,
+        /// What is missing and how to get it.
+        message: String,
+    },
 }
 
 /// `google.protobuf.Timestamp`.
@@ -258,6 +266,22 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
             "required": ["time_s", "points"]
         }),
     );
+    let pose = serde_json::json!({"type": "object", "properties": {
+        "position": num_array, "quaternion_xyzw": num_array}});
+    m.insert(
+        "wbumi.EeFrame",
+        serde_json::json!({
+            "type": "object",
+            "properties": {
+                "time_s": {"type": "number"},
+                "target": {"type": "object", "properties": {"left": pose, "right": pose}},
+                "executed": {"type": "object", "properties": {"left": pose, "right": pose}},
+                "position_error_cm": num_array,
+                "look_ahead": {"type": "array", "items": {"type": "array", "items": num_array}}
+            },
+            "required": ["time_s", "target", "executed", "position_error_cm", "look_ahead"]
+        }),
+    );
     m.insert(
         "wbumi.FrameMetrics",
         serde_json::json!({
@@ -275,9 +299,11 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
 }
 
 /// Channel topics written by [`McapRecorder`].
-pub const TOPICS: [&str; 5] = [
+pub const TOPICS: [&str; 7] = [
     "/tf",
     "/tf_reference",
+    "/tf_objects",
+    "/ee",
     "/joint_states",
     "/contacts",
     "/metrics",
@@ -346,17 +372,20 @@ impl<W: Write + Seek> McapRecorder<W> {
                 .add_channel(tf, "/tf", "protobuf", &none)
                 .map_err(err)?,
         );
-        channels.insert(
-            "/tf_reference",
-            writer
-                .add_channel(tf, "/tf_reference", "protobuf", &none)
-                .map_err(err)?,
-        );
+        for topic in ["/tf_reference", "/tf_objects"] {
+            channels.insert(
+                topic,
+                writer
+                    .add_channel(tf, topic, "protobuf", &none)
+                    .map_err(err)?,
+            );
+        }
         let schemas = json_schemas();
         for (topic, schema) in [
             ("/joint_states", "wbumi.JointStates"),
             ("/contacts", "wbumi.Contacts"),
             ("/metrics", "wbumi.FrameMetrics"),
+            ("/ee", "wbumi.EeFrame"),
         ] {
             let data = serde_json::to_vec(&schemas[schema]).expect("schema serializes");
             let id = writer
@@ -479,6 +508,48 @@ impl<W: Write + Seek> McapRecorder<W> {
         self.write("/metrics", ns, &serde_json::to_vec(&metrics).expect("json"));
     }
 
+    /// Records what a closed-loop rollout adds to a tick: the scene objects' frames
+    /// (`/tf_objects`, frames `objects/<name>`) and the EE targets, executed EE poses and
+    /// look-ahead samples (`/ee`).
+    pub fn record_rollout(&mut self, tick: &crate::deploy::RolloutTick<'_>) {
+        let t = tick.tick.measured.time;
+        let ns = (t * 1e9).round().max(0.0) as u64;
+        let stamp = Timestamp {
+            seconds: (ns / 1_000_000_000) as i64,
+            nanos: (ns % 1_000_000_000) as i32,
+        };
+        if !tick.objects.is_empty() {
+            let tf = FrameTransforms {
+                transforms: tick
+                    .objects
+                    .iter()
+                    .map(|(name, p)| frame_transform(&stamp, &format!("objects/{name}"), p))
+                    .collect(),
+            }
+            .encode_to_vec();
+            self.write("/tf_objects", ns, &tf);
+        }
+        let pose = |p: &nalgebra::Isometry3<f64>| {
+            let v = p.translation.vector;
+            let q = p.rotation.quaternion();
+            serde_json::json!({"position": [v.x, v.y, v.z], "quaternion_xyzw": [q.i, q.j, q.k, q.w]})
+        };
+        let tg = &tick.ee_targets;
+        let ex = &tick.ee_executed;
+        let err = [
+            100.0 * (tg.left.translation.vector - ex[0].translation.vector).norm(),
+            100.0 * (tg.right.translation.vector - ex[1].translation.vector).norm(),
+        ];
+        let ee = serde_json::json!({
+            "time_s": t,
+            "target": {"left": pose(&tg.left), "right": pose(&tg.right)},
+            "executed": {"left": pose(&ex[0]), "right": pose(&ex[1])},
+            "position_error_cm": err,
+            "look_ahead": tick.look_ahead.iter().map(|s| [[s[0].x, s[0].y, s[0].z], [s[1].x, s[1].y, s[1].z]]).collect::<Vec<_>>(),
+        });
+        self.write("/ee", ns, &serde_json::to_vec(&ee).expect("json"));
+    }
+
     /// Finishes the file (summary and footer) and moves it into place.
     pub fn finish(mut self) -> Result<(), LogError> {
         if let Some(e) = self.error.take() {
@@ -496,5 +567,26 @@ impl<W: Write + Seek> McapRecorder<W> {
             })?;
         }
         Ok(())
+    }
+}
+
+fn frame_transform(stamp: &Timestamp, child: &str, p: &nalgebra::Isometry3<f64>) -> FrameTransform {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    FrameTransform {
+        timestamp: Some(stamp.clone()),
+        parent_frame_id: "world".into(),
+        child_frame_id: child.to_string(),
+        translation: Some(PbVector3 {
+            x: t.x,
+            y: t.y,
+            z: t.z,
+        }),
+        rotation: Some(PbQuaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }),
     }
 }

@@ -184,6 +184,106 @@ impl RerunRecorder {
         Ok(())
     }
 
+    /// Logs the scene objects' shapes once (static), as `world/objects/<name>`.
+    pub fn log_scene(&mut self, scenario: &crate::scenario::Scenario) -> Result<(), LogError> {
+        let f = &self.file;
+        for o in &scenario.objects {
+            let entity = format!("world/objects/{}/shape", o.name);
+            let c = o.color;
+            let color = rerun::Color::from_unmultiplied_rgba(
+                (c[0] * 255.0) as u8,
+                (c[1] * 255.0) as u8,
+                (c[2] * 255.0) as u8,
+                (c[3] * 255.0) as u8,
+            );
+            let r = match o.shape.as_str() {
+                "box" => {
+                    let s = o.size.unwrap_or([0.1; 3]);
+                    self.rec.log_static(
+                        entity.as_str(),
+                        &rerun::Boxes3D::from_half_sizes([[
+                            (s[0] / 2.0) as f32,
+                            (s[1] / 2.0) as f32,
+                            (s[2] / 2.0) as f32,
+                        ]])
+                        .with_colors([color]),
+                    )
+                }
+                "cylinder" => {
+                    let (r, h) = (o.radius.unwrap_or(0.03), o.height.unwrap_or(0.1));
+                    self.rec.log_static(
+                        entity.as_str(),
+                        &rerun::Cylinders3D::from_lengths_and_radii([h as f32], [r as f32])
+                            .with_colors([color]),
+                    )
+                }
+                _ => self.rec.log_static(
+                    entity.as_str(),
+                    &rerun::Ellipsoids3D::from_radii([o.radius.unwrap_or(0.05) as f32])
+                        .with_colors([color]),
+                ),
+            };
+            r.map_err(|e| err(f, e))?;
+        }
+        Ok(())
+    }
+
+    /// Records what a closed-loop rollout adds to a tick: object poses, the EE targets and
+    /// executed EE points, the look-ahead samples and the EE position errors.
+    pub fn record_rollout(
+        &mut self,
+        tick: &crate::deploy::RolloutTick<'_>,
+    ) -> Result<(), LogError> {
+        let f = &self.file;
+        for (name, pose) in &tick.objects {
+            self.rec
+                .log(format!("world/objects/{name}"), &pose_transform(pose))
+                .map_err(|e| err(f, e))?;
+        }
+        let p3 = |v: &nalgebra::Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
+        let tg = [tick.ee_targets.left, tick.ee_targets.right];
+        self.rec
+            .log(
+                "world/ee/targets",
+                &rerun::Points3D::new(tg.iter().map(|p| p3(&p.translation.vector)))
+                    .with_radii([0.015, 0.015])
+                    .with_colors([rerun::Color::from_rgb(255, 60, 60); 2]),
+            )
+            .map_err(|e| err(f, e))?;
+        self.rec
+            .log(
+                "world/ee/executed",
+                &rerun::Points3D::new(tick.ee_executed.iter().map(|p| p3(&p.translation.vector)))
+                    .with_radii([0.01, 0.01])
+                    .with_colors([rerun::Color::from_rgb(60, 220, 60); 2]),
+            )
+            .map_err(|e| err(f, e))?;
+        let la: Vec<[f32; 3]> = tick
+            .look_ahead
+            .iter()
+            .flat_map(|s| [p3(&s[0]), p3(&s[1])])
+            .collect();
+        self.rec
+            .log(
+                "world/ee/look_ahead",
+                &rerun::Points3D::new(la)
+                    .with_radii([0.007])
+                    .with_colors([rerun::Color::from_rgb(255, 200, 40)]),
+            )
+            .map_err(|e| err(f, e))?;
+        for (h, name) in ["left", "right"].iter().enumerate() {
+            let e =
+                100.0 * (tg[h].translation.vector - tick.ee_executed[h].translation.vector).norm();
+            self.rec
+                .log(
+                    format!("plots/ee_position_error_cm/{name}"),
+                    &rerun::Scalars::single(e),
+                )
+                .map_err(|e| err(f, e))?;
+        }
+        Ok(())
+    }
+
     /// Flushes the file.
     pub fn finish(self) -> Result<(), LogError> {
         self.rec.flush_blocking().map_err(|e| err(&self.file, e))

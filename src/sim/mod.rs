@@ -7,6 +7,7 @@
 //! targets at its own rate through [`RobotSim::apply_command`].
 
 pub mod episode;
+pub mod scene;
 
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use rapier3d::math::{Pose, Rotation, Vector};
@@ -233,6 +234,8 @@ pub struct RobotSim {
     ground: ColliderHandle,
     time: f64,
     steps: u64,
+    /// Scene objects and what the hands hold.
+    scene: scene::SceneState,
 }
 
 impl RobotSim {
@@ -356,6 +359,11 @@ impl RobotSim {
                     .position(to_pose(&local))
                     .density(0.0)
                     .friction(config.friction as f32)
+                    .collision_groups(InteractionGroups::new(
+                        scene::ROBOT_GROUP,
+                        Group::ALL,
+                        InteractionTestMode::And,
+                    ))
                     .build();
                 world
                     .colliders
@@ -465,6 +473,7 @@ impl RobotSim {
             ground,
             time: 0.0,
             steps: 0,
+            scene: scene::SceneState::default(),
         };
         if let Some(h) = sim.dof_handles.first().copied() {
             let (mb, _) = sim.world.multibody_joints.get_mut(h).expect("inserted");
@@ -593,6 +602,9 @@ impl RobotSim {
         self.world.step();
         self.time += self.config.dt;
         self.steps += 1;
+        if !self.scene.objects.is_empty() {
+            self.update_scene_collisions();
+        }
         let root = &self.world.bodies[self.bodies[0].handle];
         let p = root.translation();
         let v = root.linvel();

@@ -1,0 +1,96 @@
+//! The deployment stage, as the paper's "Integrated Deployment System": an EE planner (the
+//! DP stand-in, 10 Hz) streams anchored EE targets; a whole-body generator is called at every
+//! replanning boundary (every F = 32 frames, two primitives, the second as preview) with the
+//! history (measured joints and base tilt mixed in when feedback is on) and the EE window;
+//! its simulated latency decides which prefix is stale, and the rest is blended into the
+//! active reference; the tracker follows that reference at 50 Hz with physics underneath.
+//!
+//! [`run_rollout`] runs one rollout of a scenario with a [`Variant`] and measures it.
+
+mod planner;
+mod rollout;
+mod stream;
+
+pub use planner::{Chunk, EePlanner};
+pub use rollout::{run_rollout, RolloutMetrics, RolloutResult, RolloutSetup, RolloutTick};
+pub use stream::{interpolate, ReferenceStream};
+
+/// How a variant produces the whole-body reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReferenceSource {
+    /// The whole-body IK reference generator with the scenario's support schedule
+    /// (the paper's "IK (ref.)").
+    Ik,
+    /// No whole-body reference: arm IK on the current EE target at the control rate with the
+    /// legs holding their posture — wbumi's stand-in for the paper's RL "Direct EE-WBC".
+    DirectEe,
+}
+
+/// A named method of the benchmark.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Variant {
+    /// Name on the command line and in reports.
+    pub name: String,
+    /// Column label in the report tables.
+    pub label: String,
+    /// What produces the reference.
+    pub source: ReferenceSource,
+    /// Measured-state feedback into the generator history (joints and base tilt).
+    pub feedback: bool,
+    /// Simulated generator latency (s); `None`: the measured wall time of each call (not
+    /// deterministic).
+    pub latency_s: Option<f64>,
+    /// Frames over which a new generation is blended in.
+    pub blend_frames: usize,
+}
+
+/// The paper's WB-UMI replan latency on an RTX 4090 (s), the default simulated latency.
+pub const PAPER_GENERATOR_LATENCY_S: f64 = 0.104;
+
+/// Errors of the deployment stage.
+#[derive(Debug, thiserror::Error)]
+pub enum DeployError {
+    /// No variant of that name.
+    #[error("unknown variant \"{name}\" (available: {available})")]
+    UnknownVariant {
+        /// The name asked for.
+        name: String,
+        /// The names known.
+        available: String,
+    },
+}
+
+impl Variant {
+    /// The variants this build provides.
+    pub const AVAILABLE: &'static [&'static str] = &["ik", "direct-ee"];
+
+    /// Looks a variant up by name.
+    pub fn named(name: &str) -> Result<Self, DeployError> {
+        let v = match name {
+            "ik" => Self {
+                name: "ik".into(),
+                label: "IK (ref.)".into(),
+                source: ReferenceSource::Ik,
+                feedback: false,
+                latency_s: Some(PAPER_GENERATOR_LATENCY_S),
+                blend_frames: 8,
+            },
+            "direct-ee" => Self {
+                name: "direct-ee".into(),
+                label: "Direct EE (arm IK stand-in)".into(),
+                source: ReferenceSource::DirectEe,
+                feedback: false,
+                latency_s: Some(0.0),
+                blend_frames: 1,
+            },
+            _ => {
+                return Err(DeployError::UnknownVariant {
+                    name: name.to_string(),
+                    available: Self::AVAILABLE.join(", "),
+                })
+            }
+        };
+        Ok(v)
+    }
+}

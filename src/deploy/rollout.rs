@@ -1,0 +1,589 @@
+//! One closed-loop rollout: planner → generator (trim, blend, feedback) → tracker → physics,
+//! with the paper's metrics and the scenario's success criteria.
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Quaternion, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::{EePlanner, ReferenceSource, ReferenceStream, Variant};
+use crate::control::{make_tracker, GravityFeedForward, JointCommand, MeasuredState, TrackerKind};
+use crate::generator::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
+use crate::generator::ik_reference::IkGenerator;
+use crate::generator::{
+    EeFrame, Generator, GeneratorInput, SupportSchedule, FPS, HISTORY, LOOK_AHEAD, PRIMITIVE,
+};
+use crate::metrics;
+use crate::motion::Reference;
+use crate::robot::standing::{ground_height_offset, standing_configuration};
+use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
+use crate::scenario::{EeScript, GripperAction, Scenario, SuccessSpec};
+use crate::sim::episode::{frame_mpjpe_root_relative_cm, tilt_deg, TickRecord};
+use crate::sim::{ContactPoint, RobotSim, SimConfig};
+
+/// The upright criterion of every scenario: pelvis above this height (m) ...
+pub const UPRIGHT_PELVIS_M: f64 = 0.5;
+/// ... and base tilt below this angle (deg), throughout.
+pub const UPRIGHT_TILT_DEG: f64 = 45.0;
+
+/// Everything one rollout needs.
+pub struct RolloutSetup<'a> {
+    /// The robot model.
+    pub model: &'a RobotModel,
+    /// Its actuators.
+    pub table: &'a ActuatorTable,
+    /// Physics settings.
+    pub sim: &'a SimConfig,
+    /// The tracker.
+    pub tracker: TrackerKind,
+    /// The scenario.
+    pub scenario: &'a Scenario,
+    /// The method.
+    pub variant: &'a Variant,
+    /// The rollout's seed (planner noise, initial-state noise, generator noise).
+    pub seed: u64,
+    /// Control rate (Hz).
+    pub control_hz: f64,
+}
+
+/// The paper's per-rollout metrics (each averaged over the rollout's control ticks, 50 Hz).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RolloutMetrics {
+    /// EE position error against the anchored DP targets, mean of both hands (cm).
+    pub ee_pos_cm: f64,
+    /// EE velocity error (backward differences), mean of both hands (cm/s).
+    pub ee_vel_cm_s: f64,
+    /// EE orientation error, mean of both hands (deg).
+    pub ee_orient_deg: f64,
+    /// Mean horizontal ankle speed in inferred stance, mean of both feet (cm/s).
+    pub foot_slip_cm_s: f64,
+    /// Root-relative MPJPE of the execution against the method's own reference (cm); none
+    /// for methods without a whole-body reference.
+    pub mpjpe_cm: Option<f64>,
+    /// Joint rotation error against the method's own reference (deg); none likewise.
+    pub joint_rot_deg: Option<f64>,
+}
+
+/// What one rollout gave.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RolloutResult {
+    /// Scenario name.
+    pub scenario: String,
+    /// Variant name.
+    pub variant: String,
+    /// Rollout index within its cell.
+    pub index: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Task success: every criterion held and the robot stayed upright.
+    pub success: bool,
+    /// The robot stayed upright throughout.
+    pub upright: bool,
+    /// Time of the fall (s).
+    pub fall_time_s: Option<f64>,
+    /// Why the rollout failed (first reason), if it did.
+    pub failure: Option<String>,
+    /// Whether the rollout ran to its end (no physics blow-up, generator error or panic).
+    pub completed: bool,
+    /// The metrics (over the ticks before a fall); none when the rollout did not run.
+    pub metrics: Option<RolloutMetrics>,
+    /// Simulated seconds.
+    pub sim_seconds: f64,
+    /// Generator calls.
+    pub generator_calls: usize,
+    /// Gripper events that closed on nothing.
+    pub missed_grasps: usize,
+    /// Wall time of the rollout (s); not part of deterministic outputs.
+    #[serde(skip_serializing, default)]
+    pub wall_s: f64,
+    /// Mean generator wall time per call (s); not part of deterministic outputs.
+    #[serde(skip_serializing, default)]
+    pub generator_wall_s: f64,
+}
+
+/// What an observer sees at each control tick.
+pub struct RolloutTick<'a> {
+    /// Measured state, reference, command and contacts (as in episodes).
+    pub tick: TickRecord<'a>,
+    /// The anchored EE targets at this tick.
+    pub ee_targets: EeFrame,
+    /// The executed hand EE poses.
+    pub ee_executed: [Isometry3<f64>; 2],
+    /// The look-ahead samples of the last generator call (world positions, both hands).
+    pub look_ahead: &'a [[Vector3<f64>; 2]],
+    /// Scene objects: name and pose.
+    pub objects: Vec<(String, Isometry3<f64>)>,
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> Quaternion<f64> {
+    *q.quaternion()
+}
+
+/// Per-tick series collected for the metrics.
+#[derive(Default)]
+struct Series {
+    target_pos: [Vec<Vector3<f64>>; 2],
+    exec_pos: [Vec<Vector3<f64>>; 2],
+    target_rot: [Vec<Quaternion<f64>>; 2],
+    exec_rot: [Vec<Quaternion<f64>>; 2],
+    ankles: [Vec<Vector3<f64>>; 2],
+    mpjpe: Vec<f64>,
+    ref_q: Vec<Vec<f64>>,
+    exec_q: Vec<Vec<f64>>,
+}
+
+impl Series {
+    fn metrics(&self, fps: f64, whole_body: bool) -> Result<RolloutMetrics, metrics::MetricError> {
+        let mut m = RolloutMetrics::default();
+        for h in 0..2 {
+            let p = metrics::ee::position_error_cm(&self.target_pos[h], &self.exec_pos[h])?;
+            let v = metrics::ee::velocity_error_cm_s(&self.target_pos[h], &self.exec_pos[h], fps)?;
+            let o = metrics::ee::orientation_error_deg(&self.target_rot[h], &self.exec_rot[h])?;
+            m.ee_pos_cm += 0.5 * metrics::aggregate::mean_over_frames("ee pos", &p)?;
+            m.ee_vel_cm_s += 0.5 * metrics::aggregate::mean_over_frames("ee vel", &v)?;
+            m.ee_orient_deg += 0.5 * metrics::aggregate::mean_over_frames("ee orient", &o)?;
+            let labels = metrics::foot::contact_labels(&self.ankles[h], fps)?;
+            m.foot_slip_cm_s +=
+                0.5 * metrics::foot::foot_slip(&self.ankles[h], &labels, fps)?.slip_cm_s;
+        }
+        if whole_body {
+            m.mpjpe_cm = Some(metrics::aggregate::mean_over_frames("mpjpe", &self.mpjpe)?);
+            let jr = metrics::pose::joint_rotation_error_deg(&self.ref_q, &self.exec_q)?;
+            m.joint_rot_deg = Some(metrics::aggregate::mean_over_frames("joint rot", &jr)?);
+        }
+        Ok(m)
+    }
+}
+
+/// Mixes measured joints and base tilt into a reference history frame (eq.
+/// `eq:deployment-feedback`): joints and roll/pitch measured, root position and yaw reference.
+pub fn feedback_frame(reference: &Configuration, measured: &Configuration) -> Configuration {
+    let yaw_ref = reference.base.rotation.euler_angles().2;
+    let yaw_meas = measured.base.rotation.euler_angles().2;
+    let tilt = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw_meas) * measured.base.rotation;
+    let rotation = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_ref) * tilt;
+    Configuration {
+        base: Isometry3::from_parts(reference.base.translation, rotation),
+        q: measured.q.clone(),
+    }
+}
+
+/// The support schedule a scenario implies, from the initial soles.
+pub fn support_schedule(scenario: &Scenario, soles: [Isometry3<f64>; 2]) -> SupportSchedule {
+    let s = &scenario.support;
+    if s.kind != "walk" {
+        return SupportSchedule::double_support(soles);
+    }
+    let mut sched = SupportSchedule::walk(
+        soles,
+        s.dx_m,
+        s.dy_m,
+        s.dyaw_deg.to_radians(),
+        2,
+        s.shift_s,
+        s.swing_s,
+    );
+    for f in &mut sched.steps {
+        f.lift_s += s.start_s;
+        f.land_s += s.start_s;
+    }
+    sched
+}
+
+/// The arm-only IK behind `direct-ee`: legs held at their posture, soles planted.
+struct DirectEe {
+    solver: IkSolver,
+    soles: [Isometry3<f64>; 2],
+    config: Configuration,
+}
+
+impl DirectEe {
+    fn new(
+        model: &RobotModel,
+        initial: &Configuration,
+        soles: [Isometry3<f64>; 2],
+    ) -> Result<Self, String> {
+        let mut solver = IkSolver::new(model, initial.q.clone(), IkWeights::default())
+            .map_err(|e| e.to_string())?;
+        // legs (dofs 0..12) hold their posture: a posture weight 1e7 times the default
+        for d in 0..12.min(solver.posture_scale.len()) {
+            solver.posture_scale[d] = 1e7;
+        }
+        Ok(Self {
+            solver,
+            soles,
+            config: initial.clone(),
+        })
+    }
+
+    fn step(&mut self, ee: &EeFrame, dt: f64) -> Result<Configuration, String> {
+        let targets = IkTargets {
+            hands: [Some(ee.left), Some(ee.right)],
+            soles: [
+                SoleTarget::Stance(self.soles[0]),
+                SoleTarget::Stance(self.soles[1]),
+            ],
+            pelvis_rotation: Some(UnitQuaternion::identity()),
+            pelvis_height: None,
+            pelvis_min_height: None,
+            com_xy: None,
+            posture: None,
+        };
+        self.config = self
+            .solver
+            .solve_frame(&self.config, dt, &targets, 2)
+            .map_err(|e| e.to_string())?;
+        Ok(self.config.clone())
+    }
+}
+
+struct PendingGeneration {
+    available_s: f64,
+    first_frame: i64,
+    frames: Vec<Configuration>,
+}
+
+/// Runs one rollout. Never panics on bad physics or a failing generator: the rollout is then
+/// marked failed with its reason (a panic inside is caught by the caller, see the bench).
+pub fn run_rollout(
+    setup: &RolloutSetup<'_>,
+    observer: Option<&mut dyn FnMut(&RolloutTick<'_>)>,
+) -> RolloutResult {
+    let clock = Instant::now();
+    let mut result = RolloutResult {
+        scenario: setup.scenario.name.clone(),
+        variant: setup.variant.name.clone(),
+        index: 0,
+        seed: setup.seed,
+        success: false,
+        upright: true,
+        fall_time_s: None,
+        failure: None,
+        completed: false,
+        metrics: None,
+        sim_seconds: 0.0,
+        generator_calls: 0,
+        missed_grasps: 0,
+        wall_s: 0.0,
+        generator_wall_s: 0.0,
+    };
+    if let Err(e) = rollout_inner(setup, &mut result, observer) {
+        result.failure.get_or_insert(e);
+    }
+    result.success = result.failure.is_none() && result.completed && result.upright;
+    result.wall_s = clock.elapsed().as_secs_f64();
+    result
+}
+
+fn rollout_inner(
+    setup: &RolloutSetup<'_>,
+    result: &mut RolloutResult,
+    mut observer: Option<&mut dyn FnMut(&RolloutTick<'_>)>,
+) -> Result<(), String> {
+    let (model, scenario, variant) = (setup.model, setup.scenario, setup.variant);
+    let link = |name: &str| {
+        model
+            .link_index(name)
+            .ok_or_else(|| format!("model has no frame {name}"))
+    };
+    let hands = [link(g1_frames::LEFT_HAND)?, link(g1_frames::RIGHT_HAND)?];
+    let sole_links = [link(g1_frames::LEFT_SOLE)?, link(g1_frames::RIGHT_SOLE)?];
+    let ankles = [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?];
+
+    // initial state: the standing pose with seeded joint noise, on the ground
+    let mut initial = standing_configuration(model, setup.table);
+    if scenario.initial.joint_noise_rad > 0.0 {
+        let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ 0x1b87_3593);
+        let n = Normal::new(0.0, scenario.initial.joint_noise_rad).map_err(|e| e.to_string())?;
+        for (d, q) in initial.q.iter_mut().enumerate() {
+            let lim = model.joints[model.dof_joints[d]].limits;
+            *q = (*q + n.sample(&mut rng)).clamp(lim.lower, lim.upper);
+        }
+        initial.base.translation.vector.z += ground_height_offset(model, &initial);
+    }
+    let fk0 = model.forward_kinematics(&initial);
+    let hands0 = [fk0.poses[hands[0]], fk0.poses[hands[1]]];
+    let soles0 = [fk0.poses[sole_links[0]], fk0.poses[sole_links[1]]];
+
+    let script = EeScript::new(scenario, hands0);
+    let mut planner = EePlanner::new(
+        &scenario.planner,
+        script,
+        hands0,
+        ChaCha8Rng::seed_from_u64(setup.seed ^ 0x9e37_79b9_7f4a_7c15),
+    );
+    let support = support_schedule(scenario, soles0);
+
+    let control_dt = 1.0 / setup.control_hz;
+    let ratio = control_dt / setup.sim.dt;
+    let steps_per_tick = ratio.round() as usize;
+    if steps_per_tick == 0 || (ratio - steps_per_tick as f64).abs() > 1e-6 {
+        return Err(format!(
+            "physics step {} s must divide the control period {} s",
+            setup.sim.dt, control_dt
+        ));
+    }
+    let mut tracker = make_tracker(
+        setup.tracker,
+        model,
+        setup.table,
+        GravityFeedForward::Stance,
+        control_dt,
+    )
+    .map_err(|e| e.to_string())?;
+    let mut sim =
+        RobotSim::new(model, setup.table, setup.sim, &initial).map_err(|e| e.to_string())?;
+    sim.add_scene(scenario).map_err(|e| e.to_string())?;
+
+    let mut ik_gen = match variant.source {
+        ReferenceSource::Ik => {
+            Some(IkGenerator::new(model, initial.q.clone()).map_err(|e| e.to_string())?)
+        }
+        ReferenceSource::DirectEe => None,
+    };
+    let mut direct = match variant.source {
+        ReferenceSource::DirectEe => Some(DirectEe::new(model, &initial, soles0)?),
+        ReferenceSource::Ik => None,
+    };
+
+    let mut stream = ReferenceStream::holding(&initial, -(HISTORY as i64), (2 * PRIMITIVE) as i64);
+    let mut measured_frames: Vec<Configuration> = Vec::new(); // frame n -> measured at frame n
+    let mut ee_log: Vec<EeFrame> = Vec::new(); // frame n -> target issued at frame n
+    let mut pending: Option<PendingGeneration> = None;
+    let mut next_boundary: i64 = 0;
+    let mut look_ahead: Vec<[Vector3<f64>; 2]> = Vec::new();
+    let mut gen_wall = 0.0;
+    let mut series = Series::default();
+    let mut gripper_next = 0usize;
+    let events = &scenario.gripper;
+
+    let ticks = (scenario.duration_s * setup.control_hz).round() as usize;
+    for tick in 0..ticks {
+        let t = tick as f64 * control_dt;
+        let measured: MeasuredState = sim.measure();
+        // the DP stand-in observes the hands from the measured state (10 Hz)
+        if planner.observation_due(t) {
+            let fk = model.forward_kinematics(&measured.config);
+            planner.observe(t, [fk.poses[hands[0]], fk.poses[hands[1]]]);
+        }
+        planner.update(t);
+        // frames passed since the last tick
+        let frame_now = (t * FPS + 1e-9).floor() as i64;
+        while (measured_frames.len() as i64) <= frame_now {
+            let n = measured_frames.len() as f64;
+            measured_frames.push(measured.config.clone());
+            ee_log.push(planner.target(n / FPS));
+        }
+        // replanning boundary: call the generator on the state of that frame
+        if let Some(generator) = ik_gen.as_mut() {
+            if frame_now >= next_boundary {
+                let nb = next_boundary;
+                let history: Vec<Configuration> = (nb - HISTORY as i64 + 1..=nb)
+                    .map(|j| {
+                        let r = stream.frame(j).clone();
+                        if variant.feedback {
+                            let m = &measured_frames[j.max(0) as usize];
+                            feedback_frame(&r, m)
+                        } else {
+                            r
+                        }
+                    })
+                    .collect();
+                let ee: Vec<EeFrame> = (nb - HISTORY as i64 + 1
+                    ..=nb + (PRIMITIVE + LOOK_AHEAD) as i64)
+                    .map(|j| {
+                        if j <= frame_now {
+                            ee_log[j.max(0) as usize]
+                        } else {
+                            planner.target(j as f64 / FPS)
+                        }
+                    })
+                    .collect();
+                look_ahead = (0..LOOK_AHEAD / crate::generator::LOOK_AHEAD_STRIDE)
+                    .map(|k| {
+                        let e = &ee[HISTORY + PRIMITIVE + k * crate::generator::LOOK_AHEAD_STRIDE];
+                        [e.left.translation.vector, e.right.translation.vector]
+                    })
+                    .collect();
+                let input = GeneratorInput {
+                    history: &history,
+                    ee_targets: &ee,
+                    support: Some(&support),
+                    time_s: nb as f64 / FPS,
+                    seed: setup.seed ^ (nb as u64).wrapping_mul(0x2545_f491_4f6c_dd1d),
+                };
+                let out = generator
+                    .generate(&input)
+                    .map_err(|e| format!("generator at frame {nb}: {e}"))?;
+                result.generator_calls += 1;
+                gen_wall += out.wall_s;
+                let latency = variant.latency_s.unwrap_or(out.wall_s);
+                pending = Some(PendingGeneration {
+                    available_s: nb as f64 / FPS + latency,
+                    first_frame: nb + 1,
+                    frames: out.primitives.into_iter().flatten().collect(),
+                });
+                next_boundary += PRIMITIVE as i64;
+            }
+        }
+        if pending.as_ref().is_some_and(|p| p.available_s <= t + 1e-9) {
+            let p = pending.take().expect("checked");
+            // the first frame not yet reached by playback
+            let first_exec = (t * FPS).floor() as i64 + 1;
+            stream.merge(p.first_frame, &p.frames, first_exec, variant.blend_frames);
+        }
+        let targets = planner.target(t);
+        let reference = match direct.as_mut() {
+            Some(d) => {
+                let prev = d.config.clone();
+                let c = d.step(&targets, control_dt)?;
+                let qd =
+                    c.q.iter()
+                        .zip(&prev.q)
+                        .map(|(a, b)| (a - b) / control_dt)
+                        .collect();
+                Reference { config: c, qd }
+            }
+            None => stream.sample(t),
+        };
+        if !reference.config.q.iter().all(|v| v.is_finite()) {
+            return Err(format!("non-finite reference at t = {t:.2} s"));
+        }
+        let cmd: JointCommand = tracker.command(&reference, &measured);
+
+        // metrics of this tick (ground truth from the simulator: the observer, not the robot)
+        let exec = [sim.link_pose(hands[0]), sim.link_pose(hands[1])];
+        let tgt = [targets.left, targets.right];
+        for h in 0..2 {
+            series.target_pos[h].push(tgt[h].translation.vector);
+            series.exec_pos[h].push(exec[h].translation.vector);
+            series.target_rot[h].push(quat(&tgt[h].rotation));
+            series.exec_rot[h].push(quat(&exec[h].rotation));
+            series.ankles[h].push(sim.link_pose(ankles[h]).translation.vector);
+        }
+        if direct.is_none() {
+            series.mpjpe.push(frame_mpjpe_root_relative_cm(
+                model,
+                &measured.config,
+                &reference.config,
+            ));
+            series.ref_q.push(reference.config.q.clone());
+            series.exec_q.push(measured.config.q.clone());
+        }
+        if let Some(obs) = observer.as_mut() {
+            let contacts: Vec<ContactPoint> = sim.ground_contacts();
+            let objects = (0..sim.num_objects())
+                .map(|i| (sim.object_name(i).to_string(), sim.object_pose(i)))
+                .collect();
+            obs(&RolloutTick {
+                tick: TickRecord {
+                    measured: &measured,
+                    reference: &reference,
+                    command: &cmd,
+                    contacts,
+                },
+                ee_targets: targets,
+                ee_executed: exec,
+                look_ahead: &look_ahead,
+                objects,
+            });
+        }
+
+        sim.apply_command(&cmd);
+        // gripper events due in this tick
+        while gripper_next < events.len() && events[gripper_next].t < t + control_dt - 1e-9 {
+            let e = &events[gripper_next];
+            let h = e.hand.index();
+            match e.action {
+                GripperAction::Close => {
+                    if sim.gripper_close(h, hands[h], e.grasp_radius_m).is_none() {
+                        result.missed_grasps += 1;
+                    }
+                }
+                GripperAction::Open => {
+                    sim.gripper_open(h);
+                }
+            }
+            gripper_next += 1;
+        }
+        for _ in 0..steps_per_tick {
+            sim.step().map_err(|e| e.to_string())?;
+        }
+        result.sim_seconds = sim.time();
+        let base = sim.measure().config.base;
+        let z = base.translation.vector.z;
+        let tilt = tilt_deg(&base);
+        if z < UPRIGHT_PELVIS_M || tilt > UPRIGHT_TILT_DEG {
+            result.upright = false;
+            result.fall_time_s = Some(sim.time());
+            result.failure = Some(format!(
+                "fell at {:.2} s (pelvis {:.2} m, tilt {:.0} deg)",
+                sim.time(),
+                z,
+                tilt
+            ));
+            break;
+        }
+    }
+    result.generator_wall_s = if result.generator_calls > 0 {
+        gen_wall / result.generator_calls as f64
+    } else {
+        0.0
+    };
+    let m = series
+        .metrics(setup.control_hz, direct.is_none())
+        .map_err(|e| format!("metrics: {e}"))?;
+    result.metrics = Some(m);
+    if !result.upright {
+        return Ok(());
+    }
+    result.completed = true;
+    // success criteria at the end
+    for c in &scenario.success {
+        match c {
+            SuccessSpec::DrawerClosed {
+                object,
+                tolerance_m,
+            } => {
+                let i = sim.object_index(object).ok_or("no drawer")?;
+                let open = sim.drawer_opening(i).unwrap_or(f64::INFINITY);
+                if open > *tolerance_m {
+                    result.failure.get_or_insert(format!(
+                        "{object} still {:.1} cm open (> {:.1} cm)",
+                        open * 100.0,
+                        tolerance_m * 100.0
+                    ));
+                }
+            }
+            SuccessSpec::ObjectInRegion {
+                object,
+                min,
+                max,
+                max_tilt_deg,
+            } => {
+                let i = sim.object_index(object).ok_or("no object")?;
+                let p = sim.object_pose(i);
+                let v = p.translation.vector;
+                let inside = (0..3).all(|a| v[a] >= min[a] && v[a] <= max[a]);
+                let tilt = tilt_deg(&p);
+                if (0..2).any(|h| sim.held_object(h) == Some(i)) {
+                    result
+                        .failure
+                        .get_or_insert(format!("{object} is still held"));
+                } else if !inside {
+                    result.failure.get_or_insert(format!(
+                        "{object} at ({:.2}, {:.2}, {:.2}) m, outside its target region",
+                        v.x, v.y, v.z
+                    ));
+                } else if max_tilt_deg.is_some_and(|m| tilt > m) {
+                    result
+                        .failure
+                        .get_or_insert(format!("{object} tilted {tilt:.0} deg"));
+                }
+            }
+        }
+    }
+    Ok(())
+}
