@@ -154,6 +154,37 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run a benchmark suite (scenarios x variants x rollouts) and write results/<suite>/.
+    Bench {
+        /// Suite name (scenarios/suites/<name>.toml: paper, ci) or file.
+        #[arg(long, default_value = "paper")]
+        suite: String,
+        /// Override the rollouts per cell.
+        #[arg(long)]
+        rollouts: Option<usize>,
+        /// Only these variants (default: the suite's).
+        #[arg(long, num_args = 1..)]
+        variants: Vec<String>,
+        /// Threads (default: all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Output folder (default: results/<suite>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Compare against this summary.json and fail on regressions beyond the suite's tolerance.
+        #[arg(long)]
+        baseline: Option<PathBuf>,
+        /// Record the K worst rollouts of each cell to <out>/recordings/ (MCAP; .rrd too with the `rerun` feature).
+        #[arg(long, default_value_t = 0)]
+        record_worst: usize,
+    },
+    /// Compare two bench summaries (summary.json, or their folders): per-cell deltas, regressions flagged.
+    Compare {
+        /// Baseline.
+        baseline: PathBuf,
+        /// New results.
+        new: PathBuf,
+    },
     /// Datasets: `wbumi data synth` writes labelled whole-body motion from the IK.
     Data {
         #[command(subcommand)]
@@ -232,6 +263,93 @@ fn collect_clips(p: &std::path::Path, out: &mut Vec<PathBuf>) -> Result<()> {
         }
     } else if matches!(p.extension().and_then(|e| e.to_str()), Some("csv" | "npz")) {
         out.push(p.to_path_buf());
+    }
+    Ok(())
+}
+
+fn print_deltas(deltas: &[wbumi::bench::suite::Delta]) {
+    println!(
+        "{:14} {:10} {:16} {:>10} {:>10} {:>9}",
+        "scenario", "variant", "metric", "baseline", "new", "delta"
+    );
+    for d in deltas {
+        println!(
+            "{:14} {:10} {:16} {:10.3} {:10.3} {:+9.3}{}",
+            d.scenario,
+            d.variant,
+            d.metric,
+            d.baseline,
+            d.new,
+            d.new - d.baseline,
+            if d.regression { "  REGRESSION" } else { "" }
+        );
+    }
+}
+
+/// Re-runs (bit-identically) and records the `k` worst rollouts of each cell: failed ones
+/// first, then by EE position error.
+fn record_worst_rollouts(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    spec: &wbumi::bench::suite::SuiteSpec,
+    rollouts: &[wbumi::deploy::RolloutResult],
+    k: usize,
+    dir: &std::path::Path,
+) -> Result<()> {
+    let sim = SimConfig::preset(&spec.physics).context("physics preset")?;
+    for sc_name in &spec.scenarios {
+        let scenario = wbumi::scenario::find_scenario(sc_name)?;
+        for v_name in &spec.variants {
+            let variant = wbumi::deploy::Variant::named(v_name)?;
+            let mut cell: Vec<&wbumi::deploy::RolloutResult> = rollouts
+                .iter()
+                .filter(|r| r.scenario == scenario.name && r.variant == variant.name)
+                .collect();
+            let badness = |r: &wbumi::deploy::RolloutResult| {
+                (
+                    !r.success as u8,
+                    r.metrics.as_ref().map_or(f64::INFINITY, |m| m.ee_pos_cm),
+                )
+            };
+            cell.sort_by(|a, b| {
+                badness(b)
+                    .partial_cmp(&badness(a))
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
+            for r in cell.into_iter().take(k) {
+                let stem = format!("{}_{}_{:03}", scenario.name, variant.name, r.index);
+                let mcap = dir.join(format!("{stem}.mcap"));
+                let rrd = dir.join(format!("{stem}.rrd"));
+                let want_rrd = cfg!(feature = "rerun");
+                let mut rec = wbumi::log::RolloutRecorders::create(
+                    model,
+                    &scenario,
+                    Some(&mcap),
+                    want_rrd.then_some(rrd.as_path()),
+                )?;
+                let setup = wbumi::deploy::RolloutSetup {
+                    model,
+                    table,
+                    sim: &sim,
+                    tracker: spec.tracker,
+                    scenario: &scenario,
+                    variant: &variant,
+                    seed: r.seed,
+                    control_hz: 50.0,
+                };
+                let again = wbumi::deploy::run_rollout(
+                    &setup,
+                    Some(&mut |t: &wbumi::deploy::RolloutTick<'_>| rec.record(t)),
+                );
+                for p in rec.finish()? {
+                    println!(
+                        "recorded {} ({})",
+                        p.display(),
+                        again.failure.as_deref().unwrap_or("success")
+                    );
+                }
+            }
+        }
     }
     Ok(())
 }
@@ -482,6 +600,117 @@ fn main() -> Result<()> {
                 println!(
                     "wall {:.2} s for {:.2} simulated s",
                     r.wall_s, r.sim_seconds
+                );
+            }
+        }
+        Cmd::Bench {
+            suite,
+            rollouts,
+            variants,
+            threads,
+            out,
+            baseline,
+            record_worst,
+        } => {
+            use wbumi::bench::suite as bs;
+            let (model, table) = load_default()?;
+            let mut spec = bs::SuiteSpec::find(&suite)?;
+            if let Some(n) = rollouts {
+                spec.rollouts = n;
+            }
+            if !variants.is_empty() {
+                for v in &variants {
+                    wbumi::deploy::Variant::named(v)?;
+                }
+                spec.variants = variants;
+            }
+            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&spec.name));
+            let total = spec.scenarios.len() * spec.variants.len() * spec.rollouts;
+            eprintln!(
+                "bench {}: {} scenarios x {} variants x {} rollouts = {total} rollouts",
+                spec.name,
+                spec.scenarios.len(),
+                spec.variants.len(),
+                spec.rollouts
+            );
+            let bar = indicatif::ProgressBar::new(total as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} rollouts, {elapsed} elapsed, ETA {eta}",
+                )
+                .expect("template"),
+            );
+            let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+            let run = bs::run_suite(&spec, &model, &table, threads, &|d, n| {
+                bar.set_position(d as u64);
+                if !tty && (d * 10 / n) != ((d - 1) * 10 / n) {
+                    eprintln!("  {d}/{n} rollouts");
+                }
+            })?;
+            bar.finish_and_clear();
+            for p in bs::write_results(&dir, &run)? {
+                println!("wrote {}", p.display());
+            }
+            println!(
+                "{total} rollouts in {:.1} s on {} threads: {:.2} rollouts/s, {:.1} simulated s per wall s",
+                run.timing.wall_s, run.timing.threads, run.timing.rollouts_per_s, run.timing.sim_s_per_wall_s
+            );
+            for c in &run.summary.cells {
+                let ee = c.metrics["ee_pos_cm"].map_or("--".into(), |m| {
+                    format!("{:.2} ± {:.2}", m.mean, m.std_sample)
+                });
+                println!(
+                    "  {:14} {:10} success {:3}/{:<3} upright {:3}/{:<3} EE pos {} cm",
+                    c.scenario,
+                    c.variant,
+                    c.success.successes,
+                    c.success.n,
+                    c.upright.successes,
+                    c.upright.n,
+                    ee
+                );
+            }
+            if record_worst > 0 {
+                record_worst_rollouts(
+                    &model,
+                    &table,
+                    &spec,
+                    &run.rollouts,
+                    record_worst,
+                    &dir.join("recordings"),
+                )?;
+            }
+            if let Some(b) = baseline {
+                let base = bs::read_summary(&b)?;
+                let deltas = bs::compare(&base, &run.summary, &spec.tolerance);
+                print_deltas(&deltas);
+                let n = deltas.iter().filter(|d| d.regression).count();
+                if n > 0 {
+                    bail!("{n} regressions against {}", b.display());
+                }
+                println!("no regressions against {}", b.display());
+            }
+        }
+        Cmd::Compare { baseline, new } => {
+            use wbumi::bench::suite as bs;
+            let path = |p: PathBuf| {
+                if p.is_dir() {
+                    p.join("summary.json")
+                } else {
+                    p
+                }
+            };
+            let (bp, np) = (path(baseline), path(new));
+            let base = bs::read_summary(&bp)?;
+            let new = bs::read_summary(&np)?;
+            let deltas = bs::compare(&base, &new, &new.suite.tolerance);
+            print_deltas(&deltas);
+            let n = deltas.iter().filter(|d| d.regression).count();
+            if n > 0 {
+                bail!(
+                    "{n} regressions of {} against {}",
+                    np.display(),
+                    bp.display()
                 );
             }
         }

@@ -133,6 +133,12 @@ fn a_recorded_rollout_has_every_channel() {
     );
     assert!(r.upright, "{r:?}");
     assert_eq!(rec.finish().unwrap(), vec![path.clone()]);
+    // recording does not change the rollout: the bench's unobserved run gives the same result
+    let unobserved = wbumi::deploy::run_rollout(&setup, None);
+    assert_eq!(
+        serde_json::to_string(&unobserved).unwrap(),
+        serde_json::to_string(&r).unwrap()
+    );
     let bytes = std::fs::read(&path).unwrap();
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
     let mut objects = 0;

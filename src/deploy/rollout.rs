@@ -587,3 +587,38 @@ fn rollout_inner(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn feedback_takes_joints_and_tilt_from_the_measurement_and_the_rest_from_the_reference() {
+        let reference = Configuration {
+            base: Isometry3::from_parts(
+                nalgebra::Translation3::new(1.0, 2.0, 0.8),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5),
+            ),
+            q: vec![0.1; 3],
+        };
+        let measured = Configuration {
+            base: Isometry3::from_parts(
+                nalgebra::Translation3::new(1.1, 1.9, 0.7),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7)
+                    * UnitQuaternion::from_euler_angles(0.05, -0.1, 0.0),
+            ),
+            q: vec![0.3; 3],
+        };
+        let f = feedback_frame(&reference, &measured);
+        assert_eq!(f.q, measured.q);
+        assert_eq!(f.base.translation, reference.base.translation);
+        let (r, p, y) = f.base.rotation.euler_angles();
+        assert!((y - 0.5).abs() < 1e-9, "yaw from the reference: {y}");
+        // tilt (the angle of the pelvis z axis) from the measurement
+        let tilt = |q: &UnitQuaternion<f64>| (q * Vector3::z()).z.acos();
+        assert!(
+            (tilt(&f.base.rotation) - tilt(&measured.base.rotation)).abs() < 1e-9,
+            "{r} {p}"
+        );
+    }
+}

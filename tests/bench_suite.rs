@@ -1,0 +1,102 @@
+//! The suite is deterministic whatever the thread count, and its files are complete.
+
+use wbumi::bench::suite::{rollouts_csv, run_suite, write_results, SuiteSpec, Tolerance};
+use wbumi::control::TrackerKind;
+use wbumi::robot::load_g1;
+use wbumi::scenario::scenario_dir;
+
+/// Shortened copies of two shipped scenarios (2 s each) in a temporary folder.
+fn short_scenarios(dir: &std::path::Path) -> Vec<String> {
+    std::fs::create_dir_all(dir).unwrap();
+    ["drawer_close", "ball_toss"]
+        .iter()
+        .map(|name| {
+            let text =
+                std::fs::read_to_string(scenario_dir().join(format!("{name}.toml"))).unwrap();
+            let mut s = wbumi::scenario::Scenario::from_toml_str(&text, std::path::Path::new(name))
+                .unwrap();
+            let old = format!("duration_s = {}", s.duration_s);
+            assert!(text.contains(&old), "{name}: {old}");
+            // keep keyframes and events inside the shorter duration
+            let keep_t = 1.9;
+            let mut out = String::new();
+            let mut skip = false;
+            for block in text.split("\n[[") {
+                let is_timed = block.starts_with("keyframes]]") || block.starts_with("gripper]]");
+                let t = block.lines().find_map(|l| {
+                    l.strip_prefix("t = ")
+                        .map(|v| v.trim().parse::<f64>().unwrap())
+                });
+                skip = is_timed && t.is_some_and(|t| t > keep_t);
+                if !skip {
+                    if !out.is_empty() {
+                        out.push_str("\n[[");
+                    }
+                    out.push_str(block);
+                }
+            }
+            let _ = skip;
+            let out = out.replace(&old, "duration_s = 2.0");
+            s.duration_s = 2.0;
+            let path = dir.join(format!("{name}.toml"));
+            std::fs::write(&path, out).unwrap();
+            path.display().to_string()
+        })
+        .collect()
+}
+
+#[test]
+fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-suite-{}", std::process::id()));
+    let spec = SuiteSpec {
+        name: "det".into(),
+        scenarios: short_scenarios(&dir.join("scenarios")),
+        variants: vec!["ik".into(), "direct-ee".into()],
+        rollouts: 2,
+        seed: 7,
+        physics: "fast".into(),
+        tracker: TrackerKind::Pd,
+        tolerance: Tolerance::default(),
+    };
+    let a = run_suite(&spec, &model, &table, 1, &|_, _| {}).unwrap();
+    let b = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
+    assert_eq!(a.timing.threads, 1);
+    assert_eq!(b.timing.threads, 2);
+    let ja = serde_json::to_string_pretty(&a.summary).unwrap();
+    let jb = serde_json::to_string_pretty(&b.summary).unwrap();
+    assert_eq!(ja, jb, "summary.json differs between 1 and 2 threads");
+    assert_eq!(rollouts_csv(&a.rollouts), rollouts_csv(&b.rollouts));
+    // rollouts really differ from each other (seeded noise), and every rollout ran
+    assert_eq!(a.rollouts.len(), 8);
+    assert!(
+        a.rollouts.iter().all(|r| r.metrics.is_some() && r.upright),
+        "{:?}",
+        a.rollouts
+    );
+    let ee: Vec<f64> = a
+        .rollouts
+        .iter()
+        .map(|r| r.metrics.as_ref().unwrap().ee_pos_cm)
+        .collect();
+    assert!(ee[0] != ee[1], "two seeds gave the same EE error: {ee:?}");
+    // the IK variant has whole-body metrics, direct-ee none
+    let ik = &a.summary.cells[0];
+    assert_eq!(ik.variant, "ik");
+    assert!(ik.metrics["mpjpe_cm"].is_some());
+    assert!(a.summary.cells[1].metrics["mpjpe_cm"].is_none());
+    // the files
+    let out = dir.join("results");
+    let written = write_results(&out, &a).unwrap();
+    assert!(written
+        .iter()
+        .all(|p| std::fs::metadata(p).unwrap().len() > 0));
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(
+        report.contains("## drawer_close") && report.contains("Success rates"),
+        "{report}"
+    );
+    let back = wbumi::bench::suite::read_summary(&out.join("summary.json")).unwrap();
+    assert_eq!(back, a.summary);
+    std::fs::remove_dir_all(&dir).ok();
+}
