@@ -150,6 +150,9 @@ enum Cmd {
         /// Record to this Rerun .rrd file (needs the `rerun` cargo feature).
         #[arg(long)]
         rerun: Option<PathBuf>,
+        /// Stream to a Rerun viewer spawned from PATH (needs the `rerun` cargo feature).
+        #[arg(long)]
+        rerun_spawn: bool,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -326,6 +329,7 @@ fn record_worst_rollouts(
                     &scenario,
                     Some(&mcap),
                     want_rrd.then_some(rrd.as_path()),
+                    false,
                 )?;
                 let setup = wbumi::deploy::RolloutSetup {
                     model,
@@ -559,6 +563,7 @@ fn main() -> Result<()> {
             tracker,
             mcap,
             rerun,
+            rerun_spawn,
             json,
         } => {
             let (model, table) = load_default()?;
@@ -582,6 +587,7 @@ fn main() -> Result<()> {
                 &scenario,
                 mcap.as_deref(),
                 rerun.as_deref(),
+                rerun_spawn,
             )?;
             let mut r = wbumi::deploy::run_rollout(
                 &setup,

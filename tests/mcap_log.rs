@@ -116,7 +116,7 @@ fn a_recorded_rollout_has_every_channel() {
     let dir = std::env::temp_dir().join(format!("wbumi-mcap-rollout-{}", std::process::id()));
     let path = dir.join("rollout.mcap");
     let mut rec =
-        wbumi::log::RolloutRecorders::create(&model, &scenario, Some(&path), None).unwrap();
+        wbumi::log::RolloutRecorders::create(&model, &scenario, Some(&path), None, false).unwrap();
     let setup = wbumi::deploy::RolloutSetup {
         model: &model,
         table: &table,
@@ -142,9 +142,14 @@ fn a_recorded_rollout_has_every_channel() {
     let bytes = std::fs::read(&path).unwrap();
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
     let mut objects = 0;
+    let mut schemas: BTreeMap<String, String> = BTreeMap::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        schemas.insert(
+            m.channel.topic.clone(),
+            m.channel.schema.as_ref().unwrap().name.clone(),
+        );
         if m.channel.topic == "/tf_objects" {
             objects = FrameTransforms::decode(m.data.as_ref())
                 .unwrap()
@@ -168,5 +173,7 @@ fn a_recorded_rollout_has_every_channel() {
         assert_eq!(counts.get(t).copied(), Some(50), "{t}: {counts:?}");
     }
     assert_eq!(objects, scenario.objects.len());
+    assert_eq!(schemas["/tf_objects"], "foxglove.FrameTransforms");
+    assert_eq!(schemas["/ee"], "wbumi.EeFrame");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -60,7 +60,7 @@ fn a_rollout_is_recorded_to_rrd() {
         std::process::id()
     ));
     let mut rec =
-        wbumi::log::RolloutRecorders::create(&model, &scenario, None, Some(&path)).unwrap();
+        wbumi::log::RolloutRecorders::create(&model, &scenario, None, Some(&path), false).unwrap();
     let setup = wbumi::deploy::RolloutSetup {
         model: &model,
         table: &table,

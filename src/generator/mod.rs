@@ -6,6 +6,7 @@ pub mod ik;
 pub mod ik_reference;
 pub mod support;
 pub mod synth;
+pub mod wbumi;
 
 use nalgebra::Isometry3;
 

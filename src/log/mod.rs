@@ -30,6 +30,7 @@ impl RolloutRecorders {
         scenario: &crate::scenario::Scenario,
         mcap: Option<&Path>,
         rerun: Option<&Path>,
+        rerun_spawn: bool,
     ) -> Result<Self, LogError> {
         let _ = scenario;
         let mcap = match mcap {
@@ -37,18 +38,23 @@ impl RolloutRecorders {
             None => None,
         };
         #[cfg(feature = "rerun")]
-        let rerun = match rerun {
-            Some(p) => {
+        let rerun = match (rerun, rerun_spawn) {
+            (Some(p), _) => {
                 let mut r = rerun_rrd::RerunRecorder::create(p, model)?;
                 r.log_scene(scenario)?;
                 Some((r, p.to_path_buf()))
             }
-            None => None,
+            (None, true) => {
+                let mut r = rerun_rrd::RerunRecorder::spawn(model)?;
+                r.log_scene(scenario)?;
+                Some((r, PathBuf::from("<rerun viewer>")))
+            }
+            (None, false) => None,
         };
         #[cfg(not(feature = "rerun"))]
-        if let Some(p) = rerun {
+        if rerun.is_some() || rerun_spawn {
             return Err(LogError::Feature {
-                file: p.display().to_string(),
+                file: rerun.map_or("<rerun viewer>".into(), |p| p.display().to_string()),
                 message: "this wbumi was built without the `rerun` feature (cargo build --release --features rerun); MCAP recordings open in Rerun too".into(),
             });
         }

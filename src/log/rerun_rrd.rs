@@ -51,6 +51,23 @@ impl RerunRecorder {
         let rec = rerun::RecordingStreamBuilder::new("wbumi")
             .save(path)
             .map_err(|e| err(&file, e))?;
+        Self::from_stream(rec, file, model)
+    }
+
+    /// Spawns a Rerun viewer (the `rerun` executable on PATH) and streams to it.
+    pub fn spawn(model: &RobotModel) -> Result<Self, LogError> {
+        let file = "<rerun viewer>".to_string();
+        let rec = rerun::RecordingStreamBuilder::new("wbumi")
+            .spawn()
+            .map_err(|e| err(&file, e))?;
+        Self::from_stream(rec, file, model)
+    }
+
+    fn from_stream(
+        rec: rerun::RecordingStream,
+        file: String,
+        model: &RobotModel,
+    ) -> Result<Self, LogError> {
         for (prefix, alpha) in [("world/robot", 255u8), ("world/reference", 70u8)] {
             for link in &model.links {
                 for (i, shape) in link.visuals.iter().enumerate() {
