@@ -100,3 +100,46 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
     assert_eq!(back, a.summary);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A scenario with a motion clip: `replay` executes the clip; on a scenario without one it is
+/// a failed rollout with its reason, not a panic.
+#[test]
+fn replay_runs_a_scenario_clip_and_fails_cleanly_without_one() {
+    let (model, table) = load_g1().unwrap();
+    let sim = wbumi::sim::SimConfig::fast();
+    let replay = wbumi::deploy::Variant::named("replay").unwrap();
+    let mut with_clip = wbumi::scenario::find_scenario(
+        scenario_dir()
+            .join("examples/low_reach.toml")
+            .to_str()
+            .unwrap(),
+    )
+    .unwrap();
+    with_clip.duration_s = 2.0;
+    let setup = |scenario| wbumi::deploy::RolloutSetup {
+        model: &model,
+        table: &table,
+        sim: &sim,
+        tracker: TrackerKind::Pd,
+        scenario,
+        variant: &replay,
+        seed: 1,
+        control_hz: 50.0,
+    };
+    let r = wbumi::deploy::run_rollout(&setup(&with_clip), None);
+    assert!(r.success, "{r:?}");
+    let m = r.metrics.unwrap();
+    assert!(m.mpjpe_cm.unwrap() < 3.0, "{m:?}");
+    // the EE script is the clip's own hands, so replaying it tracks them closely
+    assert!(m.ee_pos_cm < 3.0, "{m:?}");
+    let without = wbumi::scenario::find_scenario("drawer_close").unwrap();
+    let r = wbumi::deploy::run_rollout(&setup(&without), None);
+    assert!(
+        !r.success
+            && r.failure
+                .as_deref()
+                .unwrap()
+                .contains("needs a scenario with a motion"),
+        "{r:?}"
+    );
+}

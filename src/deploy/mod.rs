@@ -25,6 +25,8 @@ pub enum ReferenceSource {
     /// No whole-body reference: arm IK on the current EE target at the control rate with the
     /// legs holding their posture — wbumi's stand-in for the paper's RL "Direct EE-WBC".
     DirectEe,
+    /// The scenario's motion clip itself (only for scenarios that have one).
+    Replay,
 }
 
 /// A named method of the benchmark.
@@ -63,7 +65,7 @@ pub enum DeployError {
 
 impl Variant {
     /// The variants this build provides.
-    pub const AVAILABLE: &'static [&'static str] = &["ik", "direct-ee"];
+    pub const AVAILABLE: &'static [&'static str] = &["ik", "direct-ee", "replay"];
 
     /// Looks a variant up by name.
     pub fn named(name: &str) -> Result<Self, DeployError> {
@@ -80,6 +82,14 @@ impl Variant {
                 name: "direct-ee".into(),
                 label: "Direct EE (arm IK stand-in)".into(),
                 source: ReferenceSource::DirectEe,
+                feedback: false,
+                latency_s: Some(0.0),
+                blend_frames: 1,
+            },
+            "replay" => Self {
+                name: "replay".into(),
+                label: "Replay (input motion)".into(),
+                source: ReferenceSource::Replay,
                 feedback: false,
                 latency_s: Some(0.0),
                 blend_frames: 1,

@@ -196,9 +196,11 @@ mod tests {
             hands: [
                 HandTrajectory {
                     keys: vec![(0.0, a), (2.0, b)],
+                    linear: false,
                 },
                 HandTrajectory {
                     keys: vec![(0.0, Isometry3::translation(0.1, -0.2, 0.7))],
+                    linear: false,
                 },
             ],
         }

@@ -292,8 +292,25 @@ fn rollout_inner(
     let sole_links = [link(g1_frames::LEFT_SOLE)?, link(g1_frames::RIGHT_SOLE)?];
     let ankles = [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?];
 
-    // initial state: the standing pose with seeded joint noise, on the ground
-    let mut initial = standing_configuration(model, setup.table);
+    // initial state: the standing pose (or the scenario clip's first frame) with seeded
+    // joint noise, on the ground
+    let clip = scenario.loaded_motion.as_deref();
+    let clip_dz = clip.map_or(0.0, |m| ground_height_offset(model, &m.frame(0)));
+    let clip_frame = |t: f64| {
+        let mut r = clip.expect("checked").reference(t);
+        r.config.base.translation.vector.z += clip_dz;
+        r
+    };
+    let mut initial = match clip {
+        Some(_) => clip_frame(0.0).config,
+        None => standing_configuration(model, setup.table),
+    };
+    if variant.source == ReferenceSource::Replay && clip.is_none() {
+        return Err(format!(
+            "the replay variant needs a scenario with a motion; {} has none",
+            scenario.name
+        ));
+    }
     if scenario.initial.joint_noise_rad > 0.0 {
         let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ 0x1b87_3593);
         let n = Normal::new(0.0, scenario.initial.joint_noise_rad).map_err(|e| e.to_string())?;
@@ -307,7 +324,21 @@ fn rollout_inner(
     let hands0 = [fk0.poses[hands[0]], fk0.poses[hands[1]]];
     let soles0 = [fk0.poses[sole_links[0]], fk0.poses[sole_links[1]]];
 
-    let script = EeScript::new(scenario, hands0);
+    let script = match clip {
+        // the clip's own hands, unless the scenario scripts them
+        Some(m) if scenario.keyframes.is_empty() && scenario.ee_samples.is_none() => {
+            let mut samples: [Vec<(f64, Isometry3<f64>)>; 2] = [Vec::new(), Vec::new()];
+            for k in 0..m.len() {
+                let t = k as f64 / m.fps;
+                let fk = model.forward_kinematics(&clip_frame(t).config);
+                for h in 0..2 {
+                    samples[h].push((t, fk.poses[hands[h]]));
+                }
+            }
+            EeScript::from_samples(samples)
+        }
+        _ => EeScript::new(scenario, hands0),
+    };
     let mut planner = EePlanner::new(
         &scenario.planner,
         script,
@@ -341,12 +372,13 @@ fn rollout_inner(
         ReferenceSource::Ik => {
             Some(IkGenerator::new(model, initial.q.clone()).map_err(|e| e.to_string())?)
         }
-        ReferenceSource::DirectEe => None,
+        _ => None,
     };
     let mut direct = match variant.source {
         ReferenceSource::DirectEe => Some(DirectEe::new(model, &initial, soles0)?),
-        ReferenceSource::Ik => None,
+        _ => None,
     };
+    let replay = variant.source == ReferenceSource::Replay;
 
     let mut stream = ReferenceStream::holding(&initial, -(HISTORY as i64), (2 * PRIMITIVE) as i64);
     let mut measured_frames: Vec<Configuration> = Vec::new(); // frame n -> measured at frame n
@@ -446,6 +478,7 @@ fn rollout_inner(
                         .collect();
                 Reference { config: c, qd }
             }
+            None if replay => clip_frame(t),
             None => stream.sample(t),
         };
         if !reference.config.q.iter().all(|v| v.is_finite()) {

@@ -38,9 +38,34 @@ pub struct Scenario {
     /// Task success criteria (all must hold; the robot must also stay upright throughout).
     #[serde(default)]
     pub success: Vec<SuccessSpec>,
+    /// A whole-body clip the scenario derives from (path relative to the scenario file):
+    /// the robot starts in its first frame (lowered onto the ground), the EE script is its
+    /// hands' FK unless keyframes or an EE trajectory are given, and the `replay` variant
+    /// executes the clip itself.
+    pub motion: Option<MotionSpec>,
+    /// An EE trajectory file instead of keyframes (path relative to the scenario file):
+    /// CSV with the header `t,hand,x,y,z,qx,qy,qz,qw` (hand `left`/`right`, world frame,
+    /// metres, quaternion xyzw), times increasing per hand; linear between samples.
+    pub ee_trajectory: Option<String>,
     /// The file it was read from (set on load).
     #[serde(skip)]
     pub file: PathBuf,
+    /// The clip of `motion`, loaded and resampled to 30 Hz on load.
+    #[serde(skip)]
+    pub loaded_motion: Option<std::sync::Arc<crate::motion::Motion>>,
+    /// The samples of `ee_trajectory`, per hand, loaded on load.
+    #[serde(skip)]
+    pub ee_samples: Option<[Vec<(f64, nalgebra::Isometry3<f64>)>; 2]>,
+}
+
+/// A motion clip reference.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MotionSpec {
+    /// The clip (G1 CSV, BONES-SEED CSV or npz), relative to the scenario file.
+    pub file: String,
+    /// Frame rate for formats that do not store it.
+    pub fps: Option<f64>,
 }
 
 /// The stand-in for the diffusion policy: it observes the hands at `rate_hz`, predicts
@@ -292,7 +317,37 @@ impl Scenario {
         })?;
         s.file = file.to_path_buf();
         s.validate()?;
+        s.load_files()?;
         Ok(s)
+    }
+
+    /// Resolves a path of the scenario relative to its file.
+    pub fn resolve(&self, rel: &str) -> PathBuf {
+        let p = Path::new(rel);
+        if p.is_absolute() {
+            return p.to_path_buf();
+        }
+        self.file
+            .parent()
+            .map_or_else(|| p.to_path_buf(), |d| d.join(p))
+    }
+
+    fn load_files(&mut self) -> Result<(), ScenarioError> {
+        if let Some(m) = &self.motion {
+            let path = self.resolve(&m.file);
+            let clip = crate::motion::read_motion(&path, m.fps)
+                .and_then(|c| c.resample(crate::generator::FPS))
+                .map_err(|e| self.invalid("motion.file", e.to_string()))?;
+            if clip.duration() + 1e-9 < self.duration_s.min(1.0) {
+                return Err(self.invalid("motion.file", "the clip is shorter than 1 s"));
+            }
+            self.loaded_motion = Some(std::sync::Arc::new(clip));
+        }
+        if let Some(rel) = &self.ee_trajectory {
+            let path = self.resolve(rel);
+            self.ee_samples = Some(read_ee_trajectory(&path)?);
+        }
+        Ok(())
     }
 
     fn invalid(&self, field: impl Into<String>, message: impl Into<String>) -> ScenarioError {
@@ -466,6 +521,17 @@ impl Scenario {
                 s.axis = s.axis.map(|v| v / n);
             }
         }
+        if self.ee_trajectory.is_some() && !self.keyframes.is_empty() {
+            return Err(self.invalid(
+                "ee_trajectory",
+                "give keyframes or an ee_trajectory, not both",
+            ));
+        }
+        if let Some(m) = &self.motion {
+            if m.fps.is_some_and(|f| !(f > 0.0 && f <= 1000.0)) {
+                return Err(self.invalid("motion.fps", "must be in (0, 1000]"));
+            }
+        }
         let mut last_t = [0.0f64; 2];
         for (i, k) in self.keyframes.iter().enumerate() {
             let f = |x: &str| format!("keyframes[{i}].{x}");
@@ -559,6 +625,91 @@ impl Scenario {
     }
 }
 
+/// Reads an EE trajectory CSV (`t,hand,x,y,z,qx,qy,qz,qw`); errors name the file and line.
+pub fn read_ee_trajectory(
+    path: &Path,
+) -> Result<[Vec<(f64, nalgebra::Isometry3<f64>)>; 2], ScenarioError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        file: path.to_path_buf(),
+        source,
+    })?;
+    let bad = |line: usize, message: String| ScenarioError::Invalid {
+        file: path.to_path_buf(),
+        field: format!("line {line}"),
+        message,
+    };
+    let mut lines = text.lines().enumerate();
+    let header = lines.next().map(|(_, l)| l.trim()).unwrap_or("");
+    if header.replace(' ', "") != "t,hand,x,y,z,qx,qy,qz,qw" {
+        return Err(bad(
+            1,
+            format!("header must be t,hand,x,y,z,qx,qy,qz,qw, got \"{header}\""),
+        ));
+    }
+    let mut out: [Vec<(f64, nalgebra::Isometry3<f64>)>; 2] = [Vec::new(), Vec::new()];
+    for (i, line) in lines {
+        let line_no = i + 1;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cols: Vec<&str> = line.split(',').map(str::trim).collect();
+        if cols.len() != 9 {
+            return Err(bad(
+                line_no,
+                format!("expected 9 columns, got {}", cols.len()),
+            ));
+        }
+        let hand = match cols[1] {
+            "left" => 0,
+            "right" => 1,
+            other => {
+                return Err(bad(
+                    line_no,
+                    format!("hand \"{other}\" is not left or right"),
+                ))
+            }
+        };
+        let mut v = [0.0; 8];
+        for (k, idx) in [0usize, 2, 3, 4, 5, 6, 7, 8].iter().enumerate() {
+            v[k] = cols[*idx]
+                .parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite())
+                .ok_or_else(|| {
+                    bad(
+                        line_no,
+                        format!(
+                            "column {}: \"{}\" is not a finite number",
+                            idx + 1,
+                            cols[*idx]
+                        ),
+                    )
+                })?;
+        }
+        let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
+        if (q.norm() - 1.0).abs() > 1e-3 {
+            return Err(bad(
+                line_no,
+                format!("quaternion norm {:.4} is not 1", q.norm()),
+            ));
+        }
+        if out[hand].last().is_some_and(|(t, _)| v[0] <= *t) {
+            return Err(bad(line_no, "times must increase per hand".into()));
+        }
+        out[hand].push((
+            v[0],
+            nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(v[1], v[2], v[3]),
+                nalgebra::UnitQuaternion::from_quaternion(q),
+            ),
+        ));
+    }
+    if out.iter().any(|h| h.is_empty()) {
+        return Err(bad(1, "both hands need at least one sample".into()));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -599,6 +750,41 @@ max = [0.7, 0.3, 0.9]
         Scenario::from_toml_str(text, Path::new("s.toml"))
             .unwrap_err()
             .to_string()
+    }
+
+    #[test]
+    fn an_ee_trajectory_file_loads_and_bad_lines_are_named() {
+        let dir = std::env::temp_dir().join(format!("wbumi-eetraj-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = "t,hand,x,y,z,qx,qy,qz,qw\n0.0,left,0.1,0.2,0.7,0,0,0,1\n1.0,left,0.3,0.2,0.8,0,0,0,1\n0.5,right,0.1,-0.2,0.7,0,0,0,1\n";
+        std::fs::write(dir.join("ee.csv"), good).unwrap();
+        let text = "name = \"t\"\nduration_s = 2.0\nee_trajectory = \"ee.csv\"\n";
+        let s = Scenario::from_toml_str(text, &dir.join("s.toml")).unwrap();
+        let e = s.ee_samples.as_ref().unwrap();
+        assert_eq!((e[0].len(), e[1].len()), (2, 1));
+        std::fs::write(
+            dir.join("ee.csv"),
+            good.replace("0.3,0.2,0.8", "0.3,nan,0.8"),
+        )
+        .unwrap();
+        let err = Scenario::from_toml_str(text, &dir.join("s.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("ee.csv") && err.contains("line 3") && err.contains("column 4"),
+            "{err}"
+        );
+        std::fs::write(dir.join("ee.csv"), good.replace("1.0,left", "0.0,left")).unwrap();
+        let err = Scenario::from_toml_str(text, &dir.join("s.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("increase"), "{err}");
+        let err =
+            Scenario::from_toml_str(&text.replace("ee.csv", "missing.csv"), &dir.join("s.toml"))
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("missing.csv"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

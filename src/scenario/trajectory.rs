@@ -11,6 +11,9 @@ use crate::generator::EeFrame;
 pub struct HandTrajectory {
     /// Keyframes in time order; the first is at t = 0.
     pub keys: Vec<(f64, Isometry3<f64>)>,
+    /// Linear (dense samples of a trajectory file or clip) rather than min-jerk (keyframes)
+    /// between keys.
+    pub linear: bool,
 }
 
 impl HandTrajectory {
@@ -21,7 +24,8 @@ impl HandTrajectory {
         for w in keys.windows(2) {
             let ((t0, a), (t1, b)) = (w[0], w[1]);
             if t < t1 {
-                let s = min_jerk(((t - t0) / (t1 - t0)).clamp(0.0, 1.0));
+                let u = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+                let s = if self.linear { u } else { min_jerk(u) };
                 let p = a.translation.vector.lerp(&b.translation.vector, s);
                 let r = a.rotation.slerp(&b.rotation, s);
                 return Isometry3::from_parts(Translation3::from(p), r);
@@ -43,8 +47,19 @@ fn rpy(v: [f64; 3]) -> UnitQuaternion<f64> {
 }
 
 impl EeScript {
-    /// The script of `scenario` starting from the hands' initial poses.
+    /// A script from dense per-hand samples (linear between them).
+    pub fn from_samples(samples: [Vec<(f64, Isometry3<f64>)>; 2]) -> Self {
+        Self {
+            hands: samples.map(|keys| HandTrajectory { keys, linear: true }),
+        }
+    }
+
+    /// The script of `scenario` starting from the hands' initial poses: its EE trajectory
+    /// file when it has one, else its keyframes (min-jerk from the initial poses).
     pub fn new(scenario: &Scenario, initial: [Isometry3<f64>; 2]) -> Self {
+        if let Some(s) = &scenario.ee_samples {
+            return Self::from_samples(s.clone());
+        }
         let hands = [Hand::Left, Hand::Right].map(|hand| {
             let mut keys = vec![(0.0, initial[hand.index()])];
             for k in scenario.keyframes.iter().filter(|k| k.hand == hand) {
@@ -59,7 +74,10 @@ impl EeScript {
                 };
                 keys.push((k.t, Isometry3::from_parts(Translation3::from(p), r)));
             }
-            HandTrajectory { keys }
+            HandTrajectory {
+                keys,
+                linear: false,
+            }
         });
         Self { hands }
     }

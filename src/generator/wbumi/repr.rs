@@ -344,8 +344,14 @@ mod tests {
         // at the first frame: zero displacement, identity relative rotation, zero increments
         assert!(e[0][..3].iter().all(|v| v.abs() < 1e-12));
         let id = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
-        assert!(e[0][3..9].iter().zip(id).all(|(a, b)| (a - b).abs() < 1e-12));
-        assert!(e[0][35..41].iter().zip(id).all(|(a, b)| (a - b).abs() < 1e-12));
+        assert!(e[0][3..9]
+            .iter()
+            .zip(id)
+            .all(|(a, b)| (a - b).abs() < 1e-12));
+        assert!(e[0][35..41]
+            .iter()
+            .zip(id)
+            .all(|(a, b)| (a - b).abs() < 1e-12));
         assert_eq!(e[0][18], h[0][0].translation.vector.z);
         assert_eq!(e[0][19], h[0][1].translation.vector.z);
         // anchors are the same in every frame of the segment
