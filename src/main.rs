@@ -188,6 +188,41 @@ enum Cmd {
         /// New results.
         new: PathBuf,
     },
+    /// The paper's offline table: autoregressive generation on held-out categories.
+    Offline {
+        /// Clip folders (the split is recomputed by category as in training).
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        /// Split: test, val or train.
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// Frame rate of CSV clips.
+        #[arg(long, default_value_t = 60.0)]
+        csv_fps: f64,
+        /// Checkpoint folder (default: models/generator/small).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// At most this many clips (spread over the split).
+        #[arg(long, default_value_t = 40)]
+        max_clips: usize,
+        /// At most this many seconds of each clip.
+        #[arg(long, default_value_t = 12.0)]
+        max_seconds: f64,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replan latency of the WB-UMI generator (2 primitives x 8 Euler steps) per config.
+    BenchGenerator {
+        /// Calls per configuration.
+        #[arg(long, default_value_t = 10)]
+        calls: usize,
+    },
+    /// Training: `wbumi train generator` trains the WB-UMI flow-matching DiT.
+    Train {
+        #[command(subcommand)]
+        command: TrainCmd,
+    },
     /// Datasets: `wbumi data synth` writes labelled whole-body motion from the IK.
     Data {
         #[command(subcommand)]
@@ -240,6 +275,44 @@ enum Cmd {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum TrainCmd {
+    /// Train the generator on clips (npz / csv) under the given folders; the split is by action
+    /// category (npz `category`, else the first folder under the --data root).
+    Generator {
+        /// Clip folders or files.
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        /// Frame rate of CSV clips (g1_moves: 60).
+        #[arg(long, default_value_t = 60.0)]
+        csv_fps: f64,
+        /// Model size: small or paper.
+        #[arg(long, default_value = "small")]
+        config: String,
+        /// Optimizer steps.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        /// Windows per batch.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Peak learning rate.
+        #[arg(long, default_value_t = 5.66e-4)]
+        lr: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Window stride (frames).
+        #[arg(long, default_value_t = 8)]
+        stride: usize,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue from the checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
     },
 }
 
@@ -718,6 +791,226 @@ fn main() -> Result<()> {
                     np.display(),
                     bp.display()
                 );
+            }
+        }
+        Cmd::Train {
+            command:
+                TrainCmd::Generator {
+                    data,
+                    csv_fps,
+                    config,
+                    steps,
+                    batch,
+                    lr,
+                    seed,
+                    stride,
+                    out,
+                    resume,
+                },
+        } => {
+            use wbumi::generator::wbumi::{data as wd, model::DitConfig, train as wt};
+            let (model, _) = load_default()?;
+            let config = DitConfig::named(&config)
+                .with_context(|| format!("--config: unknown \"{config}\" (small, paper)"))?;
+            let mut windows: Vec<(wd::Window, String)> = Vec::new();
+            let mut manifest = Vec::new();
+            for c in wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
+                eprintln!("skipping {}: {e}", f.display())
+            }) {
+                let w = wd::clip_windows(&model, &c.motion, &c.category, stride);
+                manifest.push(serde_json::json!({"file": c.file.display().to_string(), "category": c.category, "frames_30hz": c.motion.len(), "windows": w.len()}));
+                windows.extend(w.into_iter().map(|w| (w, c.category.clone())));
+            }
+            let cats: Vec<String> = windows.iter().map(|(_, c)| c.clone()).collect();
+            let splits = wd::category_splits(&cats);
+            let pick = |s: &str| -> Vec<wd::Window> {
+                windows
+                    .iter()
+                    .filter(|(_, c)| splits[c] == s)
+                    .map(|(w, _)| w.clone())
+                    .collect()
+            };
+            let (train, val, test) = (pick("train"), pick("val"), pick("test"));
+            eprintln!(
+                "{} windows: train {}, val {}, test {}; splits {:?}",
+                windows.len(),
+                train.len(),
+                val.len(),
+                test.len(),
+                splits
+            );
+            std::fs::create_dir_all(&out)?;
+            let man = serde_json::json!({"clips": manifest, "splits": splits, "windows": {"train": train.len(), "val": val.len(), "test": test.len()}, "stride": stride});
+            wbumi::motion::write_atomic(
+                &out.join("manifest.json"),
+                &serde_json::to_vec_pretty(&man)?,
+            )?;
+            let opts = wt::TrainOptions {
+                config,
+                steps,
+                batch,
+                lr,
+                seed,
+                ..Default::default()
+            };
+            let bar = indicatif::ProgressBar::new(steps as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} step {pos}/{len}, {elapsed} elapsed, ETA {eta} {msg}",
+                )
+                .expect("template"),
+            );
+            let clock = std::time::Instant::now();
+            let c = wt::train(&train, &val, &opts, &out, resume, &mut |r| {
+                bar.set_position(r.step as u64 + 1);
+                bar.set_message(format!(
+                    "loss {:.4} fm {:.4} val {}",
+                    r.total,
+                    r.fm,
+                    r.val_fm.map_or("-".into(), |v| format!("{v:.4}"))
+                ));
+                if !std::io::IsTerminal::is_terminal(&std::io::stderr()) && r.step % 250 == 0 {
+                    eprintln!(
+                        "step {} loss {:.4} fm {:.4} state {:.4} coord {:.4} val_fm {:?} ({:.0} s)",
+                        r.step,
+                        r.total,
+                        r.fm,
+                        r.state,
+                        r.coord,
+                        r.val_fm,
+                        clock.elapsed().as_secs_f64()
+                    );
+                }
+            })?;
+            bar.finish_and_clear();
+            println!(
+                "trained {} ({} parameters) for {} steps in {:.0} s: train L_FM {:.4}, val L_FM {:?}; wrote {}",
+                c.options.config.name, c.parameters, c.steps_done, clock.elapsed().as_secs_f64(), c.final_train_fm, c.final_val_fm, out.display()
+            );
+        }
+        Cmd::Offline {
+            data,
+            split,
+            csv_fps,
+            checkpoint,
+            max_clips,
+            max_seconds,
+            json,
+        } => {
+            use wbumi::generator::wbumi::{data as wd, offline, WbumiGenerator};
+            let (model, _) = load_default()?;
+            let dir = checkpoint.unwrap_or_else(wbumi::generator::wbumi::default_checkpoint_dir);
+            let clips: Vec<(String, wbumi::motion::Motion)> =
+                wd::load_labelled_clips(&data, csv_fps, &mut |_, _| {})
+                    .into_iter()
+                    .map(|c| (c.category, c.motion))
+                    .collect();
+            let cats: Vec<String> = clips.iter().map(|(c, _)| c.clone()).collect();
+            let splits = wd::category_splits(&cats);
+            let chosen: Vec<&wbumi::motion::Motion> = clips
+                .iter()
+                .filter(|(c, _)| splits[c] == split)
+                .map(|(_, m)| m)
+                .collect();
+            let step = (chosen.len() as f64 / max_clips.max(1) as f64).max(1.0);
+            let mut kin = Vec::new();
+            let mut i = 0.0;
+            while (i as usize) < chosen.len() && kin.len() < max_clips {
+                let m = chosen[i as usize];
+                let n = ((max_seconds * m.fps) as usize).min(m.len());
+                let mut cut = m.clone();
+                cut.root_pos.truncate(n);
+                cut.root_quat.truncate(n);
+                cut.joint_pos.truncate(n);
+                if let Some(k) = wd::clip_kinematics(&model, &cut) {
+                    kin.push(k);
+                }
+                i += step;
+            }
+            let held: Vec<&str> = splits
+                .iter()
+                .filter(|(_, s)| **s == split)
+                .map(|(c, _)| c.as_str())
+                .collect();
+            eprintln!("offline: {} clips of the {split} split (categories {:?}), up to {max_seconds} s each", kin.len(), held);
+            let mut rows = Vec::new();
+            for (cond, la) in [("w/o look-ahead", false), ("full", true)] {
+                let g = WbumiGenerator::load(&dir, &model, la)?;
+                let clock = std::time::Instant::now();
+                let r = offline::evaluate(&model, &g, &kin, cond, wbumi::generator::FPS);
+                eprintln!(
+                    "  {cond}: {} clips in {:.1} s",
+                    r.clips,
+                    clock.elapsed().as_secs_f64()
+                );
+                rows.push(r);
+            }
+            let reference = offline::reference_foot_velocity(&model, &kin, wbumi::generator::FPS);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"split": split, "categories": held, "rows": rows, "reference_foot_vel_m_s": reference})
+                );
+            } else {
+                print!("{}", offline::report_markdown(&rows, reference));
+            }
+        }
+        Cmd::BenchGenerator { calls } => {
+            use wbumi::generator::wbumi::{model::DitConfig, WbumiGenerator};
+            use wbumi::generator::{
+                EeFrame, Generator, GeneratorInput, HISTORY, LOOK_AHEAD, PRIMITIVE,
+            };
+            let (model, table) = load_default()?;
+            let stand = wbumi::robot::standing::standing_configuration(&model, &table);
+            let fk = model.forward_kinematics(&stand);
+            let lh = model
+                .link_index(wbumi::robot::g1_frames::LEFT_HAND)
+                .context("hand")?;
+            let rh = model
+                .link_index(wbumi::robot::g1_frames::RIGHT_HAND)
+                .context("hand")?;
+            let history = vec![stand.clone(); HISTORY];
+            let ee = vec![
+                EeFrame {
+                    left: fk.poses[lh],
+                    right: fk.poses[rh]
+                };
+                HISTORY + 2 * PRIMITIVE + LOOK_AHEAD
+            ];
+            let shipped = wbumi::generator::wbumi::default_checkpoint_dir();
+            for cfg in [DitConfig::small(), DitConfig::paper()] {
+                // the paper config is timed with fresh weights (latency does not depend on them)
+                let tmp = std::env::temp_dir().join(format!(
+                    "wbumi-bench-gen-{}-{}",
+                    cfg.name,
+                    std::process::id()
+                ));
+                let dir = if cfg.name == "small" && shipped.join("config.json").exists() {
+                    shipped.clone()
+                } else {
+                    wbumi::generator::wbumi::train::write_untrained(&cfg, &tmp)?;
+                    tmp.clone()
+                };
+                let mut g = WbumiGenerator::load(&dir, &model, true)?;
+                let params = g.checkpoint().parameters;
+                let input = GeneratorInput {
+                    history: &history,
+                    ee_targets: &ee,
+                    support: None,
+                    time_s: 0.0,
+                    seed: 0,
+                };
+                g.generate(&input)?; // warm-up
+                let mut ms: Vec<f64> = (0..calls)
+                    .map(|_| g.generate(&input).map(|o| o.wall_s * 1e3))
+                    .collect::<Result<_, _>>()?;
+                ms.sort_by(|a, b| a.total_cmp(b));
+                println!(
+                    "{:5}: {} blocks, width {}, {} heads, {:.2} M parameters: replan (2 primitives x 8 Euler steps) median {:.1} ms, min {:.1} ms over {calls} calls ({} threads; paper: 104 ms on an RTX 4090)",
+                    cfg.name, cfg.depth, cfg.width, cfg.heads, params as f64 / 1e6, ms[ms.len() / 2], ms[0],
+                    std::thread::available_parallelism().map_or(1, |n| n.get())
+                );
+                std::fs::remove_dir_all(&tmp).ok();
             }
         }
         Cmd::Data {

@@ -315,23 +315,9 @@ pub fn run_rollout_caught(setup: &RolloutSetup<'_>, index: usize) -> RolloutResu
             .cloned()
             .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
             .unwrap_or_else(|| "unknown".into());
-        RolloutResult {
-            scenario: setup.scenario.name.clone(),
-            variant: setup.variant.name.clone(),
-            index,
-            seed: setup.seed,
-            success: false,
-            upright: false,
-            fall_time_s: None,
-            failure: Some(format!("panic: {msg}")),
-            completed: false,
-            metrics: None,
-            sim_seconds: 0.0,
-            generator_calls: 0,
-            missed_grasps: 0,
-            wall_s: 0.0,
-            generator_wall_s: 0.0,
-        }
+        let mut r = RolloutResult::not_run(setup);
+        r.failure = Some(format!("panic: {msg}"));
+        r
     });
     r.index = index;
     r

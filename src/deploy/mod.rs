@@ -27,6 +27,12 @@ pub enum ReferenceSource {
     DirectEe,
     /// The scenario's motion clip itself (only for scenarios that have one).
     Replay,
+    /// The learned WB-UMI generator (the shipped checkpoint), with or without the EE
+    /// look-ahead context.
+    Wbumi {
+        /// Whether the look-ahead samples are given.
+        look_ahead: bool,
+    },
 }
 
 /// A named method of the benchmark.
@@ -65,7 +71,14 @@ pub enum DeployError {
 
 impl Variant {
     /// The variants this build provides.
-    pub const AVAILABLE: &'static [&'static str] = &["ik", "direct-ee", "replay"];
+    pub const AVAILABLE: &'static [&'static str] = &[
+        "ik",
+        "direct-ee",
+        "replay",
+        "wbumi",
+        "wbumi-no-feedback",
+        "wbumi-no-lookahead",
+    ];
 
     /// Looks a variant up by name.
     pub fn named(name: &str) -> Result<Self, DeployError> {
@@ -85,6 +98,21 @@ impl Variant {
                 feedback: false,
                 latency_s: Some(0.0),
                 blend_frames: 1,
+            },
+            "wbumi" | "wbumi-no-feedback" | "wbumi-no-lookahead" => Self {
+                name: name.into(),
+                label: match name {
+                    "wbumi" => "WB-UMI (full)",
+                    "wbumi-no-feedback" => "WB-UMI w/o feedback",
+                    _ => "WB-UMI w/o look-ahead",
+                }
+                .into(),
+                source: ReferenceSource::Wbumi {
+                    look_ahead: name != "wbumi-no-lookahead",
+                },
+                feedback: name != "wbumi-no-feedback",
+                latency_s: Some(PAPER_GENERATOR_LATENCY_S),
+                blend_frames: 8,
             },
             "replay" => Self {
                 name: "replay".into(),

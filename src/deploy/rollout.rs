@@ -103,6 +103,29 @@ pub struct RolloutResult {
     pub generator_wall_s: f64,
 }
 
+impl RolloutResult {
+    /// A result for `setup` that has not run (not upright, no metrics, no failure yet).
+    pub fn not_run(setup: &RolloutSetup<'_>) -> Self {
+        Self {
+            scenario: setup.scenario.name.clone(),
+            variant: setup.variant.name.clone(),
+            index: 0,
+            seed: setup.seed,
+            success: false,
+            upright: false,
+            fall_time_s: None,
+            failure: None,
+            completed: false,
+            metrics: None,
+            sim_seconds: 0.0,
+            generator_calls: 0,
+            missed_grasps: 0,
+            wall_s: 0.0,
+            generator_wall_s: 0.0,
+        }
+    }
+}
+
 /// What an observer sees at each control tick.
 pub struct RolloutTick<'a> {
     /// Measured state, reference, command and contacts (as in episodes).
@@ -252,23 +275,8 @@ pub fn run_rollout(
     observer: Option<&mut dyn FnMut(&RolloutTick<'_>)>,
 ) -> RolloutResult {
     let clock = Instant::now();
-    let mut result = RolloutResult {
-        scenario: setup.scenario.name.clone(),
-        variant: setup.variant.name.clone(),
-        index: 0,
-        seed: setup.seed,
-        success: false,
-        upright: true,
-        fall_time_s: None,
-        failure: None,
-        completed: false,
-        metrics: None,
-        sim_seconds: 0.0,
-        generator_calls: 0,
-        missed_grasps: 0,
-        wall_s: 0.0,
-        generator_wall_s: 0.0,
-    };
+    let mut result = RolloutResult::not_run(setup);
+    result.upright = true;
     if let Err(e) = rollout_inner(setup, &mut result, observer) {
         result.failure.get_or_insert(e);
     }
@@ -368,10 +376,18 @@ fn rollout_inner(
         RobotSim::new(model, setup.table, setup.sim, &initial).map_err(|e| e.to_string())?;
     sim.add_scene(scenario).map_err(|e| e.to_string())?;
 
-    let mut ik_gen = match variant.source {
-        ReferenceSource::Ik => {
-            Some(IkGenerator::new(model, initial.q.clone()).map_err(|e| e.to_string())?)
-        }
+    let mut generator: Option<Box<dyn Generator>> = match variant.source {
+        ReferenceSource::Ik => Some(Box::new(
+            IkGenerator::new(model, initial.q.clone()).map_err(|e| e.to_string())?,
+        )),
+        ReferenceSource::Wbumi { look_ahead } => Some(Box::new(
+            crate::generator::wbumi::WbumiGenerator::load(
+                &crate::generator::wbumi::default_checkpoint_dir(),
+                model,
+                look_ahead,
+            )
+            .map_err(|e| e.to_string())?,
+        )),
         _ => None,
     };
     let mut direct = match variant.source {
@@ -409,7 +425,7 @@ fn rollout_inner(
             ee_log.push(planner.target(n / FPS));
         }
         // replanning boundary: call the generator on the state of that frame
-        if let Some(generator) = ik_gen.as_mut() {
+        if let Some(generator) = generator.as_mut() {
             if frame_now >= next_boundary {
                 let nb = next_boundary;
                 let history: Vec<Configuration> = (nb - HISTORY as i64 + 1..=nb)
@@ -423,8 +439,9 @@ fn rollout_inner(
                         }
                     })
                     .collect();
+                // H + 2F + K frames: the second primitive's window is advanced by F
                 let ee: Vec<EeFrame> = (nb - HISTORY as i64 + 1
-                    ..=nb + (PRIMITIVE + LOOK_AHEAD) as i64)
+                    ..=nb + (2 * PRIMITIVE + LOOK_AHEAD) as i64)
                     .map(|j| {
                         if j <= frame_now {
                             ee_log[j.max(0) as usize]

@@ -439,26 +439,7 @@ impl<W: Write + Seek> McapRecorder<W> {
                 .links
                 .iter()
                 .zip(&fk.poses)
-                .map(|(l, p)| {
-                    let t = p.translation.vector;
-                    let q = p.rotation.quaternion();
-                    FrameTransform {
-                        timestamp: Some(stamp.clone()),
-                        parent_frame_id: "world".into(),
-                        child_frame_id: format!("{prefix}/{}", l.name),
-                        translation: Some(PbVector3 {
-                            x: t.x,
-                            y: t.y,
-                            z: t.z,
-                        }),
-                        rotation: Some(PbQuaternion {
-                            x: q.i,
-                            y: q.j,
-                            z: q.k,
-                            w: q.w,
-                        }),
-                    }
-                })
+                .map(|(l, p)| frame_transform(stamp, &format!("{prefix}/{}", l.name), p))
                 .collect(),
         }
     }

@@ -264,3 +264,103 @@ impl RobotSim {
         ));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::control::{make_tracker, GravityFeedForward, TrackerKind};
+    use crate::motion::Reference;
+    use crate::robot::{g1_frames, load_g1, standing::standing_configuration};
+    use crate::scenario::Scenario;
+    use crate::sim::{RobotSim, SimConfig};
+    use std::path::Path;
+
+    /// A standing robot holding a ball: closing attaches it (it stays with the hand), opening
+    /// releases it (it falls); a drawer pushed by nothing stays open, its opening is reported.
+    #[test]
+    fn grippers_hold_and_release_and_drawers_report_their_opening() {
+        let (model, table) = load_g1().unwrap();
+        let stand = standing_configuration(&model, &table);
+        let rh = model.link_index(g1_frames::RIGHT_HAND).unwrap();
+        let hand = model.forward_kinematics(&stand).poses[rh]
+            .translation
+            .vector;
+        let text = format!(
+            r#"
+name = "t"
+duration_s = 1.0
+[[objects]]
+name = "ball"
+shape = "sphere"
+radius = 0.03
+position = [{}, {}, {}]
+body = "dynamic"
+mass_kg = 0.1
+[[objects]]
+name = "far_ball"
+shape = "sphere"
+radius = 0.03
+position = [1.5, 0.0, 0.03]
+body = "dynamic"
+mass_kg = 0.1
+[[objects]]
+name = "cabinet"
+shape = "box"
+size = [0.3, 0.4, 0.4]
+position = [2.0, 0.0, 0.2]
+body = "fixed"
+[[objects]]
+name = "drawer"
+shape = "box"
+size = [0.3, 0.3, 0.1]
+position = [2.0, 0.0, 0.5]
+body = "drawer"
+mass_kg = 1.0
+slide = {{ parent = "cabinet", axis = [-1.0, 0.0, 0.0], travel_m = 0.25, open_m = 0.1 }}
+"#,
+            hand.x, hand.y, hand.z
+        );
+        let scenario = Scenario::from_toml_str(&text, Path::new("t.toml")).unwrap();
+        let mut sim = RobotSim::new(&model, &table, &SimConfig::fast(), &stand).unwrap();
+        sim.add_scene(&scenario).unwrap();
+        let mut tracker = make_tracker(
+            TrackerKind::Pd,
+            &model,
+            &table,
+            GravityFeedForward::Stance,
+            0.02,
+        )
+        .unwrap();
+        let reference = Reference {
+            config: stand.clone(),
+            qd: vec![0.0; model.ndof()],
+        };
+        let ball = sim.object_index("ball").unwrap();
+        assert_eq!(sim.gripper_close(1, rh, 0.05), Some(ball));
+        assert_eq!(sim.held_object(1), Some(ball));
+        // the left hand is far from every object
+        let lh = model.link_index(g1_frames::LEFT_HAND).unwrap();
+        assert_eq!(sim.gripper_close(0, lh, 0.05), None);
+        let mut run = |sim: &mut RobotSim, steps: usize| {
+            for _ in 0..steps {
+                let cmd = tracker.command(&reference, &sim.measure());
+                sim.apply_command(&cmd);
+                for _ in 0..4 {
+                    sim.step().unwrap();
+                }
+            }
+        };
+        run(&mut sim, 25);
+        let d = (sim.object_pose(ball).translation.vector - sim.link_pose(rh).translation.vector)
+            .norm();
+        assert!(d < 0.01, "held ball drifted {d} m from the hand");
+        assert_eq!(sim.gripper_open(1), Some(ball));
+        assert_eq!(sim.held_object(1), None);
+        run(&mut sim, 25);
+        let z = sim.object_pose(ball).translation.vector.z;
+        assert!(z < 0.1, "released ball should have fallen, z = {z}");
+        let drawer = sim.object_index("drawer").unwrap();
+        let open = sim.drawer_opening(drawer).unwrap();
+        assert!((open - 0.1).abs() < 0.01, "drawer opening {open}");
+        assert!(sim.drawer_opening(ball).is_none());
+    }
+}

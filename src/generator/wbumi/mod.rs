@@ -1,5 +1,13 @@
-//! The WB-UMI generator (paper section "WB-UMI: Real-Time EE-Conditioned Generation"). This
-//! stage so far holds the representations ([`repr`]); the masked flow-matching DiT, its
-//! training and streaming inference build on them.
+//! The WB-UMI generator (paper section "WB-UMI: Real-Time EE-Conditioned Generation"): the
+//! representations ([`repr`]), training windows and standardization ([`data`]), the
+//! conditional DiT ([`model`]), masked flow-matching training ([`train`]) and streaming
+//! inference as a [`crate::generator::Generator`] ([`infer`]).
 
+pub mod data;
+pub mod infer;
+pub mod model;
+pub mod offline;
 pub mod repr;
+pub mod train;
+
+pub use infer::{default_checkpoint_dir, WbumiGenerator};

@@ -1,0 +1,259 @@
+//! Streaming inference: per primitive, the history is kept fixed and the future integrated
+//! from seeded Gaussian noise with 8 uniform Euler steps of the learned velocity field; the
+//! second primitive takes the last H frames of the first as its history and the EE window
+//! advanced by F frames, in its own anchored frame.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use nalgebra::{Isometry3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::data::{ALIGNED, CONTEXT};
+use super::model::Dit;
+use super::repr::{
+    decode_body, encode_body, encode_ee, sample_look_ahead, Anchor, BODY_DIM, EE_DIM,
+};
+use super::train::{history_mask, load, Checkpoint};
+use crate::generator::{
+    EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, FPS, HISTORY, LOOK_AHEAD,
+    LOOK_AHEAD_STRIDE, PRIMITIVE, PRIMITIVES_PER_REPLAN,
+};
+use crate::robot::{g1_frames, Configuration, RobotModel};
+
+/// Euler steps per primitive (paper: 8).
+pub const ODE_STEPS: usize = 8;
+
+/// The folder of the shipped checkpoint (`models/generator/small`).
+pub fn default_checkpoint_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/generator/small")
+}
+
+/// The learned WB-UMI generator.
+pub struct WbumiGenerator {
+    model: Dit,
+    checkpoint: Checkpoint,
+    robot: RobotModel,
+    ankles: [usize; 2],
+    /// Whether the look-ahead context is given (false: the no-look-ahead variant, the
+    /// look-ahead tokens set to their mean as in look-ahead dropout during training).
+    pub look_ahead: bool,
+    name: String,
+}
+
+impl WbumiGenerator {
+    /// Loads the checkpoint in `dir` for `robot`.
+    pub fn load(dir: &Path, robot: &RobotModel, look_ahead: bool) -> Result<Self, GeneratorError> {
+        let (model, checkpoint) = load(dir).map_err(|e| {
+            GeneratorError::Input(format!("WB-UMI checkpoint {}: {e}", dir.display()))
+        })?;
+        let link = |n: &str| {
+            robot
+                .link_index(n)
+                .ok_or_else(|| GeneratorError::Input(format!("model has no frame {n}")))
+        };
+        Ok(Self {
+            model,
+            checkpoint,
+            robot: robot.clone(),
+            ankles: [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?],
+            look_ahead,
+            name: if look_ahead {
+                "wbumi".into()
+            } else {
+                "wbumi-no-lookahead".into()
+            },
+        })
+    }
+
+    /// The checkpoint's figures.
+    pub fn checkpoint(&self) -> &Checkpoint {
+        &self.checkpoint
+    }
+
+    fn err(e: candle_core::Error) -> GeneratorError {
+        GeneratorError::Input(format!("WB-UMI model: {e}"))
+    }
+
+    /// One primitive: `history` (H frames), `ee` (H + F + K frames from the first history
+    /// frame); returns the F future frames.
+    pub fn primitive(
+        &self,
+        history: &[Configuration],
+        ee: &[EeFrame],
+        seed: u64,
+    ) -> Result<Vec<Configuration>, GeneratorError> {
+        let st = &self.checkpoint.standardizer;
+        let dev = Device::Cpu;
+        let anchor = Anchor::of(&history[0].base);
+        // history contacts from FK (ankle height and speed at 30 Hz)
+        let mut ankle: [Vec<Vector3<f64>>; 2] = [Vec::new(), Vec::new()];
+        for c in history {
+            let fk = self.robot.forward_kinematics(c);
+            for s in 0..2 {
+                ankle[s].push(fk.poses[self.ankles[s]].translation.vector);
+            }
+        }
+        let lab = |s: usize| {
+            crate::metrics::foot::contact_labels(&ankle[s], FPS)
+                .unwrap_or_else(|_| vec![false; history.len()])
+        };
+        let (l, r) = (lab(0), lab(1));
+        let contacts: Vec<[bool; 2]> = l.into_iter().zip(r).map(|(a, b)| [a, b]).collect();
+        let body = encode_body(history, &contacts, None, &anchor);
+        let hands: Vec<[Isometry3<f64>; 2]> = ee.iter().map(|e| [e.left, e.right]).collect();
+        let ee_all = encode_ee(&hands, &hands[0], None, &anchor);
+        let mut ee_rows = ee_all[..ALIGNED].to_vec();
+        ee_rows.extend(sample_look_ahead(
+            &ee_all,
+            ALIGNED,
+            LOOK_AHEAD,
+            LOOK_AHEAD_STRIDE,
+        ));
+        let mut ctx = st.ee(&ee_rows);
+        if !self.look_ahead {
+            for v in &mut ctx[ALIGNED * EE_DIM..] {
+                *v = 0.0;
+            }
+        }
+        let ee_t = Tensor::from_vec(ctx[..ALIGNED * EE_DIM].to_vec(), (1, ALIGNED, EE_DIM), &dev)
+            .map_err(Self::err)?;
+        let ctx_t = Tensor::from_vec(ctx, (1, CONTEXT, EE_DIM), &dev).map_err(Self::err)?;
+        let hist_t =
+            Tensor::from_vec(st.body(&body), (1, HISTORY, BODY_DIM), &dev).map_err(Self::err)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let nf = ALIGNED - HISTORY;
+        let noise: Vec<f32> = (0..nf * BODY_DIM)
+            .map(|_| Distribution::<f64>::sample(&StandardNormal, &mut rng) as f32)
+            .collect();
+        let mut z_f = Tensor::from_vec(noise, (1, nf, BODY_DIM), &dev).map_err(Self::err)?;
+        let mask = history_mask(1, &dev).map_err(|e| GeneratorError::Input(e.to_string()))?;
+        for k in 0..ODE_STEPS {
+            let tau = Tensor::new(&[k as f32 / ODE_STEPS as f32], &dev).map_err(Self::err)?;
+            let z = Tensor::cat(&[&hist_t, &z_f], 1).map_err(Self::err)?;
+            let v = self
+                .model
+                .forward(&z, &ee_t, &mask, &ctx_t, &tau)
+                .map_err(Self::err)?;
+            let v_f = v.narrow(1, HISTORY, nf).map_err(Self::err)?;
+            z_f = (z_f + (v_f / ODE_STEPS as f64).map_err(Self::err)?).map_err(Self::err)?;
+        }
+        let flat: Vec<f32> = z_f
+            .flatten_all()
+            .and_then(|t| t.to_vec1())
+            .map_err(Self::err)?;
+        if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
+            return Err(GeneratorError::NonFinite {
+                name: self.name.clone(),
+                frame: i / BODY_DIM,
+            });
+        }
+        let rows = st.unbody(&flat);
+        Ok(decode_body(&rows, &anchor)
+            .into_iter()
+            .map(|(c, _)| c)
+            .collect())
+    }
+}
+
+impl Generator for WbumiGenerator {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn generate(&mut self, input: &GeneratorInput<'_>) -> Result<GeneratorOutput, GeneratorError> {
+        input.validate()?;
+        let clock = Instant::now();
+        let window = HISTORY + PRIMITIVE + LOOK_AHEAD;
+        let ee_at = |start: usize| -> Vec<EeFrame> {
+            (start..start + window)
+                .map(|i| input.ee_targets[i.min(input.ee_targets.len() - 1)])
+                .collect()
+        };
+        let mut primitives = Vec::with_capacity(PRIMITIVES_PER_REPLAN);
+        let mut history: Vec<Configuration> = input.history.to_vec();
+        for p in 0..PRIMITIVES_PER_REPLAN {
+            let prim = self.primitive(
+                &history,
+                &ee_at(p * PRIMITIVE),
+                input.seed.wrapping_add(p as u64),
+            )?;
+            let mut all = history.clone();
+            all.extend(prim.iter().cloned());
+            history = all[all.len() - HISTORY..].to_vec();
+            primitives.push(prim);
+        }
+        Ok(GeneratorOutput {
+            primitives,
+            wall_s: clock.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::generator::wbumi::model::DitConfig;
+    use crate::robot::{load_g1, standing::standing_configuration};
+
+    #[test]
+    fn generates_two_seeded_primitives_of_f_frames() {
+        let (model, table) = load_g1().unwrap();
+        let dir = std::env::temp_dir().join(format!("wbumi-infer-{}", std::process::id()));
+        let cfg = DitConfig {
+            depth: 1,
+            width: 32,
+            heads: 2,
+            ..DitConfig::small()
+        };
+        super::super::train::write_untrained(&cfg, &dir).unwrap();
+        let mut g = WbumiGenerator::load(&dir, &model, true).unwrap();
+        let stand = standing_configuration(&model, &table);
+        let fk = model.forward_kinematics(&stand);
+        let lh = model.link_index(g1_frames::LEFT_HAND).unwrap();
+        let rh = model.link_index(g1_frames::RIGHT_HAND).unwrap();
+        let history = vec![stand.clone(); HISTORY];
+        let ee = vec![
+            EeFrame {
+                left: fk.poses[lh],
+                right: fk.poses[rh]
+            };
+            HISTORY + 2 * PRIMITIVE + LOOK_AHEAD
+        ];
+        let input = GeneratorInput {
+            history: &history,
+            ee_targets: &ee,
+            support: None,
+            time_s: 0.0,
+            seed: 5,
+        };
+        let a = g.generate(&input).unwrap();
+        assert_eq!(a.primitives.len(), 2);
+        assert!(a.primitives.iter().all(|p| p.len() == PRIMITIVE));
+        assert!(a
+            .primitives
+            .iter()
+            .flatten()
+            .all(|c| c.q.iter().all(|v| v.is_finite())));
+        let b = g.generate(&input).unwrap();
+        assert_eq!(
+            a.primitives[1][31].q, b.primitives[1][31].q,
+            "same seed, same motion"
+        );
+        let c = g.generate(&GeneratorInput { seed: 6, ..input }).unwrap();
+        assert_ne!(
+            a.primitives[0][0].q, c.primitives[0][0].q,
+            "another seed, other noise"
+        );
+        // a missing checkpoint is an error naming the folder, not a panic
+        let e = WbumiGenerator::load(&dir.join("nope"), &model, true)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("nope"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
