@@ -208,6 +208,9 @@ enum Cmd {
         /// At most this many seconds of each clip.
         #[arg(long, default_value_t = 12.0)]
         max_seconds: f64,
+        /// Also write REPORT.md and offline.json to this folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -895,6 +898,7 @@ fn main() -> Result<()> {
             checkpoint,
             max_clips,
             max_seconds,
+            out,
             json,
         } => {
             use wbumi::generator::wbumi::{data as wd, offline, WbumiGenerator};
@@ -905,11 +909,27 @@ fn main() -> Result<()> {
                     .into_iter()
                     .map(|c| (c.category, c.motion))
                     .collect();
-            let cats: Vec<String> = clips.iter().map(|(c, _)| c.clone()).collect();
-            let splits = wd::category_splits(&cats);
+            // the split the checkpoint was trained with (its manifest), so that held-out
+            // categories stay held out whatever clips are given
+            let manifest: serde_json::Value =
+                wbumi::generator::wbumi::train::read_json(&dir.join("manifest.json"))?;
+            let splits: std::collections::BTreeMap<String, String> = manifest["splits"]
+                .as_object()
+                .context("manifest.json has no splits")?
+                .iter()
+                .map(|(k, v)| (k.clone(), v.as_str().unwrap_or("").to_string()))
+                .collect();
+            let unknown: std::collections::BTreeSet<&str> = clips
+                .iter()
+                .filter(|(c, _)| !splits.contains_key(c))
+                .map(|(c, _)| c.as_str())
+                .collect();
+            if !unknown.is_empty() {
+                eprintln!("offline: categories the checkpoint was not trained with are left out: {unknown:?}");
+            }
             let chosen: Vec<&wbumi::motion::Motion> = clips
                 .iter()
-                .filter(|(c, _)| splits[c] == split)
+                .filter(|(c, _)| splits.get(c).is_some_and(|s| *s == split))
                 .map(|(_, m)| m)
                 .collect();
             let step = (chosen.len() as f64 / max_clips.max(1) as f64).max(1.0);
@@ -946,13 +966,24 @@ fn main() -> Result<()> {
                 rows.push(r);
             }
             let reference = offline::reference_foot_velocity(&model, &kin, wbumi::generator::FPS);
-            if json {
-                println!(
-                    "{}",
-                    serde_json::json!({"split": split, "categories": held, "rows": rows, "reference_foot_vel_m_s": reference})
+            let doc = serde_json::json!({"split": split, "categories": held, "clips": kin.len(), "max_seconds": max_seconds, "checkpoint": dir.display().to_string(), "rows": rows, "reference_foot_vel_m_s": reference});
+            let table = offline::report_markdown(&rows, reference);
+            if let Some(o) = &out {
+                let md = format!(
+                    "# wbumi offline: split `{split}` (categories {held:?})\n\nAutoregressive generation (each primitive's history is the previous generation) from each clip's first H = 8 frames, conditioned on the clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{}`. EE, joint and foot figures as the paper's Table `tab:offline` (FID: issue #9).\n\n{table}",
+                    kin.len(),
+                    dir.display()
                 );
+                wbumi::motion::write_atomic(&o.join("REPORT.md"), md.as_bytes())?;
+                wbumi::motion::write_atomic(
+                    &o.join("offline.json"),
+                    serde_json::to_string_pretty(&doc)?.as_bytes(),
+                )?;
+            }
+            if json {
+                println!("{doc}");
             } else {
-                print!("{}", offline::report_markdown(&rows, reference));
+                print!("{table}");
             }
         }
         Cmd::BenchGenerator { calls } => {

@@ -52,7 +52,8 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
     let spec = SuiteSpec {
         name: "det".into(),
         scenarios: short_scenarios(&dir.join("scenarios")),
-        variants: vec!["ik".into(), "direct-ee".into()],
+        // wbumi: the shipped checkpoint, whose candle inference must be thread-count independent too
+        variants: vec!["ik".into(), "direct-ee".into(), "wbumi".into()],
         rollouts: 2,
         seed: 7,
         physics: "fast".into(),
@@ -68,7 +69,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
     assert_eq!(ja, jb, "summary.json differs between 1 and 2 threads");
     assert_eq!(rollouts_csv(&a.rollouts), rollouts_csv(&b.rollouts));
     // rollouts really differ from each other (seeded noise), and every rollout ran
-    assert_eq!(a.rollouts.len(), 8);
+    assert_eq!(a.rollouts.len(), 12);
     assert!(
         a.rollouts.iter().all(|r| r.metrics.is_some() && r.upright),
         "{:?}",
@@ -85,6 +86,16 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
     assert_eq!(ik.variant, "ik");
     assert!(ik.metrics["mpjpe_cm"].is_some());
     assert!(a.summary.cells[1].metrics["mpjpe_cm"].is_none());
+    let wb = &a.summary.cells[2];
+    assert_eq!(wb.variant, "wbumi");
+    assert!(
+        a.rollouts
+            .iter()
+            .filter(|r| r.variant == "wbumi")
+            .all(|r| r.generator_calls >= 2),
+        "{:?}",
+        a.rollouts
+    );
     // the files
     let out = dir.join("results");
     let written = write_results(&out, &a).unwrap();

@@ -314,7 +314,65 @@ pub fn train(
         }
     }
     let _ = clock;
+    crate::motion::write_atomic(&out.join("loss.svg"), loss_plot_svg(&rows).as_bytes())
+        .map_err(|e| file_err(out, e))?;
     read_json(&out.join("config.json"))
+}
+
+/// The loss curves as an SVG plot: training total and L_FM (50-step means), validation L_FM.
+pub fn loss_plot_svg(rows: &[LossRow]) -> String {
+    use plotters::prelude::*;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (800, 400)).into_drawing_area();
+        let _ = root.fill(&WHITE);
+        let smooth = |f: &dyn Fn(&LossRow) -> f64| -> Vec<(f64, f64)> {
+            rows.chunks(50)
+                .map(|c| {
+                    (
+                        c[0].step as f64,
+                        c.iter().map(f).sum::<f64>() / c.len() as f64,
+                    )
+                })
+                .collect()
+        };
+        let total = smooth(&|r| r.total);
+        let fm = smooth(&|r| r.fm);
+        let val: Vec<(f64, f64)> = rows
+            .iter()
+            .filter_map(|r| r.val_fm.map(|v| (r.step as f64, v)))
+            .collect();
+        let xmax = rows.last().map_or(1.0, |r| r.step as f64 + 1.0);
+        let ymax = total.iter().chain(&val).map(|p| p.1).fold(0.1, f64::max) * 1.05;
+        let Ok(mut chart) = ChartBuilder::on(&root)
+            .caption("WB-UMI training loss", ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(0.0..xmax, 0.0..ymax)
+        else {
+            drop(root);
+            return svg;
+        };
+        let _ = chart.configure_mesh().x_desc("step").y_desc("loss").draw();
+        for (data, color, label) in [
+            (total, RED, "total (train)"),
+            (fm, BLUE, "L_FM (train)"),
+            (val, GREEN, "L_FM (val)"),
+        ] {
+            if let Ok(a) = chart.draw_series(LineSeries::new(data, color.stroke_width(2))) {
+                a.label(label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], color));
+            }
+        }
+        let _ = chart
+            .configure_series_labels()
+            .border_style(BLACK)
+            .background_style(WHITE.mix(0.8))
+            .draw();
+        let _ = root.present();
+    }
+    svg
 }
 
 #[allow(clippy::too_many_arguments)]
