@@ -447,11 +447,7 @@ impl<W: Write + Seek> McapRecorder<W> {
     /// Records one control tick.
     pub fn record(&mut self, tick: &TickRecord<'_>) {
         let t = tick.measured.time;
-        let ns = (t * 1e9).round().max(0.0) as u64;
-        let stamp = Timestamp {
-            seconds: (ns / 1_000_000_000) as i64,
-            nanos: (ns % 1_000_000_000) as i32,
-        };
+        let (ns, stamp) = stamp_of(t);
         let tf = self
             .transforms("robot", &tick.measured.config, &stamp)
             .encode_to_vec();
@@ -494,11 +490,7 @@ impl<W: Write + Seek> McapRecorder<W> {
     /// look-ahead samples (`/ee`).
     pub fn record_rollout(&mut self, tick: &crate::deploy::RolloutTick<'_>) {
         let t = tick.tick.measured.time;
-        let ns = (t * 1e9).round().max(0.0) as u64;
-        let stamp = Timestamp {
-            seconds: (ns / 1_000_000_000) as i64,
-            nanos: (ns % 1_000_000_000) as i32,
-        };
+        let (ns, stamp) = stamp_of(t);
         if !tick.objects.is_empty() {
             let tf = FrameTransforms {
                 transforms: tick
@@ -570,4 +562,14 @@ fn frame_transform(stamp: &Timestamp, child: &str, p: &nalgebra::Isometry3<f64>)
             w: q.w,
         }),
     }
+}
+
+/// A sim time (s) as MCAP log time (ns) and a protobuf timestamp.
+fn stamp_of(t: f64) -> (u64, Timestamp) {
+    let ns = (t * 1e9).round().max(0.0) as u64;
+    let stamp = Timestamp {
+        seconds: (ns / 1_000_000_000) as i64,
+        nanos: (ns % 1_000_000_000) as i32,
+    };
+    (ns, stamp)
 }
