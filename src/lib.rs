@@ -4,11 +4,13 @@
 //!
 //! Modules follow the data flow: [`robot`] → [`motion`] → [`scenario`] → [`generator`] → [`deploy`] →
 //! [`control`] → [`sim`] → [`bench`] → [`log`].
-//! The paper's metrics live in the `wbumi-metrics` crate (`metrics/`).
+//! The paper's metrics live in the `wbumi-metrics` crate (`metrics/`); the learned motion
+//! FID encoder in [`fid`].
 
 pub mod bench;
 pub mod control;
 pub mod deploy;
+pub mod fid;
 pub mod generator;
 pub mod log;
 pub mod motion;

@@ -211,6 +211,25 @@ enum Cmd {
         /// Also write REPORT.md and offline.json to this folder.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// FID encoder folder (default: models/fid).
+        #[arg(long)]
+        fid_encoder: Option<PathBuf>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// FID between two motion sets (clip files or folders, csv / npz) under the frozen encoder.
+    Fid {
+        /// First set.
+        a: PathBuf,
+        /// Second set.
+        b: PathBuf,
+        /// Frame rate of CSV clips (g1_moves: 60).
+        #[arg(long, default_value_t = 60.0)]
+        csv_fps: f64,
+        /// Encoder folder (default: models/fid).
+        #[arg(long)]
+        encoder: Option<PathBuf>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -283,6 +302,38 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum TrainCmd {
+    /// Train the FID motion encoder (a temporal convolutional autoencoder) on real clips,
+    /// leaving out the categories of the generator's validation and test splits.
+    Encoder {
+        /// Real clip folders or files (csv / npz).
+        #[arg(long, required = true, num_args = 1..)]
+        data: Vec<PathBuf>,
+        /// Frame rate of CSV clips (g1_moves: 60).
+        #[arg(long, default_value_t = 60.0)]
+        csv_fps: f64,
+        /// The generator manifest whose val / test categories are left out (default: the
+        /// shipped generator's).
+        #[arg(long)]
+        splits_from: Option<PathBuf>,
+        /// Use every category (no held-out split).
+        #[arg(long)]
+        all_categories: bool,
+        /// Optimizer steps.
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+        /// Windows per batch.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Peak learning rate.
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Train the generator on clips (npz / csv) under the given folders; the split is by action
     /// category (npz `category`, else the first folder under the --data root).
     Generator {
@@ -316,6 +367,12 @@ enum TrainCmd {
         /// Continue from the checkpoint in --out.
         #[arg(long)]
         resume: bool,
+        /// Weight of the FK-based losses (L_EE, FK L_coord, l_root, L_skate); 0: off.
+        #[arg(long, default_value_t = 1.0)]
+        fk_weight: f64,
+        /// Train without the oracle root / feet inputs (EE condition only).
+        #[arg(long)]
+        no_oracle: bool,
     },
 }
 
@@ -798,6 +855,121 @@ fn main() -> Result<()> {
         }
         Cmd::Train {
             command:
+                TrainCmd::Encoder {
+                    data,
+                    csv_fps,
+                    splits_from,
+                    all_categories,
+                    steps,
+                    batch,
+                    lr,
+                    seed,
+                    out,
+                },
+        } => {
+            use wbumi::generator::wbumi::data as wd;
+            let held: std::collections::BTreeSet<String> = if all_categories {
+                Default::default()
+            } else {
+                let m = splits_from.unwrap_or_else(|| {
+                    wbumi::generator::wbumi::default_checkpoint_dir().join("manifest.json")
+                });
+                let v: serde_json::Value = wbumi::generator::wbumi::train::read_json(&m)?;
+                v["splits"]
+                    .as_object()
+                    .with_context(|| format!("{}: no splits", m.display()))?
+                    .iter()
+                    .filter(|(_, s)| s.as_str() != Some("train"))
+                    .map(|(c, _)| c.clone())
+                    .collect()
+            };
+            let mut clips = Vec::new();
+            let mut used = std::collections::BTreeMap::<String, usize>::new();
+            for c in wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
+                eprintln!("skipping {}: {e}", f.display())
+            }) {
+                if held.contains(&c.category) {
+                    continue;
+                }
+                *used.entry(c.category.clone()).or_default() += 1;
+                clips.push(
+                    (0..c.motion.len())
+                        .map(|k| c.motion.frame(k))
+                        .collect::<Vec<_>>(),
+                );
+            }
+            eprintln!(
+                "encoder: {} clips, categories {used:?}; held out {held:?}",
+                clips.len()
+            );
+            let opts = wbumi::fid::EncoderTrainOptions {
+                steps,
+                batch,
+                lr,
+                seed,
+                ..Default::default()
+            };
+            let bar = indicatif::ProgressBar::new(steps as u64);
+            let clock = std::time::Instant::now();
+            let enc = wbumi::fid::train_encoder(&clips, &opts, &out, &mut |r| {
+                bar.set_position(r.step as u64 + 1);
+                if !std::io::IsTerminal::is_terminal(&std::io::stderr()) && r.step % 500 == 0 {
+                    eprintln!("step {} loss {:.4} val {:?}", r.step, r.loss, r.val_loss);
+                }
+            })?;
+            bar.finish_and_clear();
+            let man = serde_json::json!({"categories": used, "held_out": held, "clips": clips.len(), "data": data.iter().map(|d| d.display().to_string()).collect::<Vec<_>>()});
+            wbumi::motion::write_atomic(
+                &out.join("manifest.json"),
+                &serde_json::to_vec_pretty(&man)?,
+            )?;
+            println!(
+                "trained the FID encoder on {} windows of {} clips for {} steps in {:.0} s: loss {:.4}, held-out {:?}; wrote {}",
+                enc.checkpoint.train_windows, enc.checkpoint.train_clips, steps, clock.elapsed().as_secs_f64(), enc.checkpoint.final_loss, enc.checkpoint.final_val_loss, out.display()
+            );
+        }
+        Cmd::Fid {
+            a,
+            b,
+            csv_fps,
+            encoder,
+            json,
+        } => {
+            use wbumi::generator::wbumi::data as wd;
+            let dir = encoder.unwrap_or_else(wbumi::fid::default_encoder_dir);
+            let enc = wbumi::fid::MotionEncoder::load(&dir)?;
+            let load = |p: &PathBuf| -> anyhow::Result<Vec<Vec<wbumi::robot::Configuration>>> {
+                let mut bad = Vec::new();
+                let clips: Vec<_> =
+                    wd::load_labelled_clips(std::slice::from_ref(p), csv_fps, &mut |f, e| {
+                        bad.push(format!("{}: {e}", f.display()))
+                    })
+                    .into_iter()
+                    .map(|c| (0..c.motion.len()).map(|k| c.motion.frame(k)).collect())
+                    .collect();
+                for b in &bad {
+                    eprintln!("skipping {b}");
+                }
+                if clips.is_empty() {
+                    bail!("{}: no readable clips", p.display());
+                }
+                Ok(clips)
+            };
+            let (ca, cb) = (load(&a)?, load(&b)?);
+            let (ea, sa) = enc.set_embeddings(&ca)?;
+            let (eb, sb) = enc.set_embeddings(&cb)?;
+            let f = wbumi::fid::fid(&ea, &eb)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"a": a.display().to_string(), "b": b.display().to_string(), "clips_a": ea.len(), "clips_b": eb.len(), "too_short_a": sa, "too_short_b": sb, "fid": f, "encoder": dir.display().to_string()})
+                );
+            } else {
+                println!("FID {f:.4} ({} clips of {} vs {} clips of {}; {} + {} clips shorter than the 64-frame window left out)", ea.len(), a.display(), eb.len(), b.display(), sa, sb);
+            }
+        }
+        Cmd::Train {
+            command:
                 TrainCmd::Generator {
                     data,
                     csv_fps,
@@ -809,12 +981,15 @@ fn main() -> Result<()> {
                     stride,
                     out,
                     resume,
+                    fk_weight,
+                    no_oracle,
                 },
         } => {
             use wbumi::generator::wbumi::{data as wd, model::DitConfig, train as wt};
             let (model, _) = load_default()?;
-            let config = DitConfig::named(&config)
+            let mut config = DitConfig::named(&config)
                 .with_context(|| format!("--config: unknown \"{config}\" (small, paper)"))?;
+            config.oracle = !no_oracle;
             let mut windows: Vec<(wd::Window, String)> = Vec::new();
             let mut manifest = Vec::new();
             for c in wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
@@ -854,6 +1029,8 @@ fn main() -> Result<()> {
                 batch,
                 lr,
                 seed,
+                fk_weight,
+                oracle_probs: if no_oracle { [0.0, 0.0] } else { [0.2, 0.2] },
                 ..Default::default()
             };
             let bar = indicatif::ProgressBar::new(steps as u64);
@@ -864,7 +1041,7 @@ fn main() -> Result<()> {
                 .expect("template"),
             );
             let clock = std::time::Instant::now();
-            let c = wt::train(&train, &val, &opts, &out, resume, &mut |r| {
+            let c = wt::train(&model, &train, &val, &opts, &out, resume, &mut |r| {
                 bar.set_position(r.step as u64 + 1);
                 bar.set_message(format!(
                     "loss {:.4} fm {:.4} val {}",
@@ -874,12 +1051,14 @@ fn main() -> Result<()> {
                 ));
                 if !std::io::IsTerminal::is_terminal(&std::io::stderr()) && r.step % 250 == 0 {
                     eprintln!(
-                        "step {} loss {:.4} fm {:.4} state {:.4} coord {:.4} val_fm {:?} ({:.0} s)",
+                        "step {} loss {:.4} fm {:.4} state {:.4} coord {:.4} ee {:.4} skate {:.4} val_fm {:?} ({:.0} s)",
                         r.step,
                         r.total,
                         r.fm,
                         r.state,
                         r.coord,
+                        r.ee,
+                        r.skate,
                         r.val_fm,
                         clock.elapsed().as_secs_f64()
                     );
@@ -899,6 +1078,7 @@ fn main() -> Result<()> {
             max_clips,
             max_seconds,
             out,
+            fid_encoder,
             json,
         } => {
             use wbumi::generator::wbumi::{data as wd, offline, WbumiGenerator};
@@ -954,10 +1134,39 @@ fn main() -> Result<()> {
                 .collect();
             eprintln!("offline: {} clips of the {split} split (categories {:?}), up to {max_seconds} s each", kin.len(), held);
             let mut rows = Vec::new();
-            for (cond, la) in [("w/o look-ahead", false), ("full", true)] {
+            use wbumi::generator::wbumi::data::OracleMode;
+            let encoder = match wbumi::fid::MotionEncoder::load(
+                &fid_encoder
+                    .clone()
+                    .unwrap_or_else(wbumi::fid::default_encoder_dir),
+            ) {
+                Ok(e) => Some(e),
+                Err(e) => {
+                    eprintln!("offline: no FID ({e})");
+                    None
+                }
+            };
+            for (cond, la, mode) in [
+                ("w/o look-ahead", false, OracleMode::None),
+                ("full", true, OracleMode::None),
+                ("EE+root (oracle)", true, OracleMode::Root),
+                ("EE+root+feet (oracle)", true, OracleMode::RootFeet),
+            ] {
                 let g = WbumiGenerator::load(&dir, &model, la)?;
+                if mode != OracleMode::None && !g.has_oracle_inputs() {
+                    eprintln!("  {cond}: the checkpoint has no oracle inputs; left out");
+                    continue;
+                }
                 let clock = std::time::Instant::now();
-                let r = offline::evaluate(&model, &g, &kin, cond, wbumi::generator::FPS);
+                let r = offline::evaluate(
+                    &model,
+                    &g,
+                    &kin,
+                    cond,
+                    mode,
+                    encoder.as_ref(),
+                    wbumi::generator::FPS,
+                );
                 eprintln!(
                     "  {cond}: {} clips in {:.1} s",
                     r.clips,
@@ -970,7 +1179,7 @@ fn main() -> Result<()> {
             let table = offline::report_markdown(&rows, reference);
             if let Some(o) = &out {
                 let md = format!(
-                    "# wbumi offline: split `{split}` (categories {held:?})\n\nAutoregressive generation (each primitive's history is the previous generation) from each clip's first H = 8 frames, conditioned on the clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{}`. EE, joint and foot figures as the paper's Table `tab:offline` (FID: issue #9).\n\n{table}",
+                    "# wbumi offline: split `{split}` (categories {held:?})\n\nAutoregressive generation (each primitive's history is the previous generation) from each clip's first H = 8 frames, conditioned on the clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{}`. EE, joint and foot figures as the paper's Table `tab:offline`; FID of the generated clips against the clips themselves under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
                     kin.len(),
                     dir.display()
                 );

@@ -154,3 +154,30 @@ fn replay_runs_a_scenario_clip_and_fails_cleanly_without_one() {
         "{r:?}"
     );
 }
+
+/// A scenario with a recorded motion gets an FID column (executed motion against the clip,
+/// under the shipped encoder); the task scenarios, without one, do not.
+#[test]
+fn scenarios_with_a_recorded_motion_get_an_fid() {
+    let (model, table) = load_g1().unwrap();
+    let spec = SuiteSpec {
+        name: "fid".into(),
+        scenarios: vec![scenario_dir()
+            .join("examples/low_reach.toml")
+            .display()
+            .to_string()],
+        variants: vec!["replay".into(), "ik".into()],
+        rollouts: 2,
+        seed: 3,
+        physics: "fast".into(),
+        tracker: TrackerKind::Pd,
+        tolerance: Tolerance::default(),
+    };
+    let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
+    for c in &run.summary.cells {
+        let f = c.fid.unwrap_or_else(|| panic!("{}: no FID", c.variant));
+        assert!(f.is_finite() && f >= 0.0, "{}: {f}", c.variant);
+    }
+    let report = wbumi::bench::suite::report_markdown(&run.summary, None);
+    assert!(report.contains("FID vs the recorded motion"), "{report}");
+}

@@ -200,6 +200,10 @@ pub struct CellSummary {
     pub metrics: BTreeMap<String, Option<Summary>>,
     /// Failure reasons (first word group) and their counts.
     pub failures: BTreeMap<String, usize>,
+    /// FID of the executed whole-body motions of the cell's rollouts against the scenario's
+    /// recorded motion (scenarios with a `[motion]` clip and the shipped encoder only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fid: Option<f64>,
 }
 
 /// A suite's results.
@@ -300,6 +304,7 @@ pub fn summarize_cell(
         completed: rollouts.iter().filter(|r| r.completed).count(),
         success: rate(successes),
         upright: rate(upright),
+        fid: None,
         metrics,
         failures,
     }
@@ -370,8 +375,24 @@ pub fn run_suite(
             file: PathBuf::from("<thread pool>"),
             message: e.to_string(),
         })?;
+    // the recorded motions' FID features (scenarios with a clip, when the encoder loads)
+    let encoder = scenarios
+        .iter()
+        .any(|s| s.loaded_motion.is_some())
+        .then(|| crate::fid::MotionEncoder::load(&crate::fid::default_encoder_dir()).ok())
+        .flatten();
+    let reference_features: Vec<Option<Vec<f64>>> = scenarios
+        .iter()
+        .map(|s| {
+            let (e, m) = (encoder.as_ref()?, s.loaded_motion.as_deref()?);
+            let m = m.resample(crate::generator::FPS).ok()?;
+            let n = ((s.duration_s * m.fps) as usize + 1).min(m.len());
+            let frames: Vec<_> = (0..n).map(|k| m.frame(k)).collect();
+            e.clip_embedding(&frames).ok()
+        })
+        .collect();
     let clock = Instant::now();
-    let rollouts: Vec<RolloutResult> = pool.install(|| {
+    let run: Vec<(RolloutResult, Option<Vec<f64>>)> = pool.install(|| {
         jobs.par_iter()
             .map(|&(si, vi, i)| {
                 let sc = &scenarios[si];
@@ -385,13 +406,19 @@ pub fn run_suite(
                     seed: rollout_seed(spec.seed, &sc.name, i),
                     control_hz: 50.0,
                 };
-                let r = run_rollout_caught(&setup, i);
+                let mut r = run_rollout_caught(&setup, i);
+                let feature = match (&encoder, &reference_features[si]) {
+                    (Some(e), Some(_)) => e.clip_embedding(&r.executed).ok(),
+                    _ => None,
+                };
+                r.executed = Vec::new();
                 let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                 progress(d, total);
-                r
+                (r, feature)
             })
             .collect()
     });
+    let (rollouts, features): (Vec<RolloutResult>, Vec<Option<Vec<f64>>>) = run.into_iter().unzip();
     let wall_s = clock.elapsed().as_secs_f64();
     let mut cells = Vec::new();
     for sc in &scenarios {
@@ -400,7 +427,23 @@ pub fn run_suite(
                 .iter()
                 .filter(|r| r.scenario == sc.name && r.variant == v.name)
                 .collect();
-            cells.push(summarize_cell(&sc.name, v, &rs));
+            let mut cell = summarize_cell(&sc.name, v, &rs);
+            if let Some(reference) = scenarios
+                .iter()
+                .position(|s| s.name == sc.name)
+                .and_then(|si| reference_features[si].as_ref())
+            {
+                // rollouts that fell before one FID window have no feature
+                let exec: Vec<Vec<f64>> = rollouts
+                    .iter()
+                    .zip(&features)
+                    .filter(|(r, _)| r.scenario == sc.name && r.variant == v.name)
+                    .filter_map(|(_, f)| f.clone())
+                    .collect();
+                let refs = vec![reference.clone(); exec.len()];
+                cell.fid = crate::fid::fid(&exec, &refs).ok();
+            }
+            cells.push(cell);
         }
     }
     let mut generator_ms_per_call = BTreeMap::new();
@@ -516,7 +559,7 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
     let _ = writeln!(s, "# wbumi bench: suite `{}`\n", spec.name);
     let _ = writeln!(
         s,
-        "{} rollouts per cell; physics `{}`, tracker `{}`, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks (up to a fall), then mean ± sample std across rollouts; lowest mean in bold. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none).\n",
+        "{} rollouts per cell; physics `{}`, tracker `{}`, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks (up to a fall), then mean ± sample std across rollouts; lowest mean in bold. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none). Where a scenario has a recorded motion, FID compares the clip features (frozen encoder `models/fid`) of the rollouts' executed motions with the clip's (a point mass: FID = ‖μ − f_clip‖² + tr Σ).\n",
         spec.rollouts, spec.physics, serde_json::to_string(&spec.tracker).unwrap_or_default().trim_matches('"'), spec.seed, summary.version
     );
     let mut scenarios: Vec<&str> = Vec::new();
@@ -550,6 +593,32 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
                     }
                     Some(m) => {
                         let _ = write!(s, " {:.2} ± {:.2} |", m.mean, m.std_sample);
+                    }
+                    None => s.push_str(" -- |"),
+                }
+            }
+            s.push('\n');
+        }
+        if cells.iter().any(|c| c.fid.is_some()) {
+            let best = cells
+                .iter()
+                .filter_map(|c| c.fid)
+                .fold(f64::INFINITY, f64::min);
+            s.push_str("| FID vs the recorded motion |");
+            for c in &cells {
+                let fmt = |f: f64| {
+                    if f < 1e-3 {
+                        format!("{f:.1e}")
+                    } else {
+                        format!("{f:.4}")
+                    }
+                };
+                match c.fid {
+                    Some(f) if f == best && cells.len() > 1 => {
+                        let _ = write!(s, " **{}** |", fmt(f));
+                    }
+                    Some(f) => {
+                        let _ = write!(s, " {} |", fmt(f));
                     }
                     None => s.push_str(" -- |"),
                 }
@@ -894,6 +963,7 @@ mod tests {
             missed_grasps: 0,
             wall_s: 0.0,
             generator_wall_s: 0.0,
+            executed: Vec::new(),
         }
     }
 

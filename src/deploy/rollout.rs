@@ -101,6 +101,10 @@ pub struct RolloutResult {
     /// Mean generator wall time per call (s); not part of deterministic outputs.
     #[serde(skip_serializing, default)]
     pub generator_wall_s: f64,
+    /// The measured whole-body motion at 30 Hz (root + joints, up to the end or the fall),
+    /// for set-level metrics (FID); not serialized.
+    #[serde(skip)]
+    pub executed: Vec<Configuration>,
 }
 
 impl RolloutResult {
@@ -122,6 +126,7 @@ impl RolloutResult {
             missed_grasps: 0,
             wall_s: 0.0,
             generator_wall_s: 0.0,
+            executed: Vec::new(),
         }
     }
 }
@@ -577,6 +582,7 @@ fn rollout_inner(
             break;
         }
     }
+    result.executed = measured_frames;
     result.generator_wall_s = if result.generator_calls > 0 {
         gen_wall / result.generator_calls as f64
     } else {

@@ -20,6 +20,40 @@ pub const WINDOW: usize = HISTORY + PRIMITIVE + LOOK_AHEAD;
 pub const ALIGNED: usize = HISTORY + PRIMITIVE;
 /// Context tokens: the aligned EE frames and the look-ahead samples.
 pub const CONTEXT: usize = ALIGNED + LOOK_AHEAD / LOOK_AHEAD_STRIDE;
+/// Oracle features per frame (the paper's oracle conditions, offline only): the root's
+/// height, planar position and sine–cosine of relative yaw (5, as body features 8..13), and
+/// both ankles' positions in the anchor frame (6; planar from the anchor in the heading
+/// frame, height absolute).
+pub const ORACLE_DIM: usize = 11;
+/// Oracle root features within [`ORACLE_DIM`].
+pub const ORACLE_ROOT: std::ops::Range<usize> = 0..5;
+/// Oracle feet features within [`ORACLE_DIM`].
+pub const ORACLE_FEET: std::ops::Range<usize> = 5..11;
+/// Condition features per token of a model with oracle inputs: EE, oracle, and the two
+/// availability flags (root, feet).
+pub const COND_DIM_ORACLE: usize = EE_DIM + ORACLE_DIM + 2;
+
+/// Which oracle body conditions accompany the EE condition (paper Table `tab:offline`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum OracleMode {
+    /// EE only (what deployment has).
+    None,
+    /// EE + the root trajectory.
+    Root,
+    /// EE + the root and feet trajectories.
+    RootFeet,
+}
+
+impl OracleMode {
+    /// (root given, feet given).
+    pub fn flags(self) -> (bool, bool) {
+        match self {
+            Self::None => (false, false),
+            Self::Root => (true, false),
+            Self::RootFeet => (true, true),
+        }
+    }
+}
 
 /// One training window, encoded and anchored at its first frame.
 #[derive(Debug, Clone)]
@@ -28,6 +62,8 @@ pub struct Window {
     pub body: Vec<[f64; BODY_DIM]>,
     /// EE condition: the H + F aligned frames then the K / d look-ahead samples.
     pub ee: Vec<[f64; EE_DIM]>,
+    /// Oracle features of the same frames as `ee`.
+    pub oracle: Vec<[f64; ORACLE_DIM]>,
     /// The clip's action category.
     pub category: String,
 }
@@ -40,6 +76,31 @@ pub struct ClipKinematics {
     pub hands: Vec<[Isometry3<f64>; 2]>,
     /// Foot contact labels per frame (ankle height < 0.08 m and speed < 0.1 m/s).
     pub contacts: Vec<[bool; 2]>,
+    /// Ankle positions per frame (world).
+    pub ankles: Vec<[Vector3<f64>; 2]>,
+}
+
+/// Oracle features of consecutive frames in the frame of `anchor`.
+pub fn encode_oracle(
+    frames: &[Configuration],
+    ankles: &[[Vector3<f64>; 2]],
+    anchor: &Anchor,
+) -> Vec<[f64; ORACLE_DIM]> {
+    let inv = anchor.inverse_heading();
+    let body = encode_body(frames, &[], None, anchor);
+    body.iter()
+        .zip(ankles)
+        .map(|(b, a)| {
+            let mut o = [0.0; ORACLE_DIM];
+            o[..5].copy_from_slice(&b[8..13]);
+            for s in 0..2 {
+                let mut p = inv * (a[s] - anchor.position);
+                p.z = a[s].z;
+                o[5 + 3 * s..8 + 3 * s].copy_from_slice(p.as_slice());
+            }
+            o
+        })
+        .collect()
 }
 
 /// FK of a 30 Hz clip.
@@ -60,10 +121,16 @@ pub fn clip_kinematics(model: &RobotModel, clip: &Motion) -> Option<ClipKinemati
     let l = crate::metrics::foot::contact_labels(&ankles[0], clip.fps).ok()?;
     let r = crate::metrics::foot::contact_labels(&ankles[1], clip.fps).ok()?;
     let contacts = l.into_iter().zip(r).map(|(a, b)| [a, b]).collect();
+    let ankles = ankles[0]
+        .iter()
+        .zip(&ankles[1])
+        .map(|(a, b)| [*a, *b])
+        .collect();
     Some(ClipKinematics {
         frames,
         hands,
         contacts,
+        ankles,
     })
 }
 
@@ -91,11 +158,30 @@ pub fn encode_window(k: &ClipKinematics, start: usize, category: &str) -> Window
         LOOK_AHEAD,
         LOOK_AHEAD_STRIDE,
     ));
+    let oracle = context_rows(&encode_oracle(
+        &k.frames[start..start + WINDOW],
+        &k.ankles[start..start + WINDOW],
+        &anchor,
+    ));
     Window {
         body,
         ee,
+        oracle,
         category: category.to_string(),
     }
+}
+
+/// The context rows of per-frame rows of a whole window: the H + F aligned rows and the
+/// K / d look-ahead samples.
+pub fn context_rows<T: Copy>(all: &[T]) -> Vec<T> {
+    let mut out = all[..ALIGNED].to_vec();
+    out.extend(sample_look_ahead(
+        all,
+        ALIGNED,
+        LOOK_AHEAD,
+        LOOK_AHEAD_STRIDE,
+    ));
+    out
 }
 
 /// Every window of a 30 Hz clip, starting every `stride` frames, labelled `category`.
@@ -148,9 +234,16 @@ pub struct Standardizer {
     pub ee_mean: Vec<f64>,
     /// EE feature stds (floored at 1e-3).
     pub ee_std: Vec<f64>,
+    /// Oracle feature means (empty in checkpoints without oracle inputs).
+    #[serde(default)]
+    pub oracle_mean: Vec<f64>,
+    /// Oracle feature stds.
+    #[serde(default)]
+    pub oracle_std: Vec<f64>,
 }
 
-fn stats<const N: usize>(rows: impl Iterator<Item = [f64; N]>) -> (Vec<f64>, Vec<f64>) {
+/// Per-feature means and standard deviations (floored at 1e-3) of fixed-size rows.
+pub fn stats<const N: usize>(rows: impl Iterator<Item = [f64; N]>) -> (Vec<f64>, Vec<f64>) {
     let mut n = 0.0;
     let mut s = vec![0.0; N];
     let mut ss = vec![0.0; N];
@@ -181,12 +274,54 @@ impl Standardizer {
             body_std[i] = 1.0;
         }
         let (ee_mean, ee_std) = stats(windows.iter().flat_map(|w| w.ee.iter().copied()));
+        let (oracle_mean, oracle_std) =
+            stats(windows.iter().flat_map(|w| w.oracle.iter().copied()));
         Self {
             body_mean,
             body_std,
             ee_mean,
             ee_std,
+            oracle_mean,
+            oracle_std,
         }
+    }
+
+    /// Condition rows for a model: the standardized EE features and, when `with_oracle`
+    /// (a model trained with oracle inputs), the standardized oracle features of the
+    /// conditions `mode` gives on the H + F aligned tokens (zero, the mean, otherwise and on
+    /// the look-ahead tokens) and the two availability flags.
+    pub fn condition(
+        &self,
+        ee: &[[f64; EE_DIM]],
+        oracle: &[[f64; ORACLE_DIM]],
+        mode: OracleMode,
+        with_oracle: bool,
+    ) -> Vec<f32> {
+        let (root, feet) = mode.flags();
+        let mut out = Vec::with_capacity(ee.len() * COND_DIM_ORACLE);
+        for (i, r) in ee.iter().enumerate() {
+            out.extend((0..EE_DIM).map(|k| ((r[k] - self.ee_mean[k]) / self.ee_std[k]) as f32));
+            if with_oracle {
+                // the oracles cover the history and prediction frames, not the look-ahead
+                // (paper, offline setup)
+                let o = oracle
+                    .get(i)
+                    .filter(|_| i < ALIGNED)
+                    .copied()
+                    .unwrap_or([0.0; ORACLE_DIM]);
+                for k in 0..ORACLE_DIM {
+                    let given = i < ALIGNED && if ORACLE_ROOT.contains(&k) { root } else { feet };
+                    let v = match (given, self.oracle_mean.get(k), self.oracle_std.get(k)) {
+                        (true, Some(m), Some(s)) => (o[k] - m) / s,
+                        _ => 0.0,
+                    };
+                    out.push(v as f32);
+                }
+                out.push(f32::from(u8::from(root)));
+                out.push(f32::from(u8::from(feet)));
+            }
+        }
+        out
     }
 
     /// Standardized body rows, f32, flattened.
@@ -304,6 +439,9 @@ mod tests {
         assert!(!w.is_empty());
         assert_eq!(w[0].body.len(), 40);
         assert_eq!(w[0].ee.len(), 48);
+        assert_eq!(w[0].oracle.len(), 48);
+        // the oracle root features are the body's (height, planar pose)
+        assert_eq!(w[0].oracle[5][..5], w[0].body[5][8..13]);
         // anchored: the first frame's planar pose is zero with zero relative heading
         assert!(w[0].body[0][9].abs() < 1e-12 && w[0].body[0][10].abs() < 1e-12);
         assert!((w[0].body[0][12] - 1.0).abs() < 1e-12);
@@ -314,6 +452,27 @@ mod tests {
             .iter()
             .zip(&w[0].body)
             .all(|(a, b)| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4)));
+        // the oracle conditions: given on the aligned tokens only, with their flags
+        let c = st.condition(&w[0].ee, &w[0].oracle, OracleMode::Root, true);
+        assert_eq!(c.len(), CONTEXT * COND_DIM_ORACLE);
+        let tok = |i: usize| &c[i * COND_DIM_ORACLE..(i + 1) * COND_DIM_ORACLE];
+        assert!(tok(10)[EE_DIM..EE_DIM + 5].iter().any(|v| *v != 0.0));
+        assert!(tok(10)[EE_DIM + 5..EE_DIM + 11].iter().all(|v| *v == 0.0));
+        assert!(tok(ALIGNED + 2)[EE_DIM..EE_DIM + 11]
+            .iter()
+            .all(|v| *v == 0.0));
+        assert_eq!(&tok(10)[EE_DIM + 11..], &[1.0, 0.0]);
+        let feet = st.condition(&w[0].ee, &w[0].oracle, OracleMode::RootFeet, true);
+        assert!(
+            feet[10 * COND_DIM_ORACLE + EE_DIM + 5..10 * COND_DIM_ORACLE + EE_DIM + 11]
+                .iter()
+                .any(|v| *v != 0.0)
+        );
+        assert_eq!(
+            st.condition(&w[0].ee, &w[0].oracle, OracleMode::None, false)
+                .len(),
+            CONTEXT * EE_DIM
+        );
         let cats: Vec<String> = (0..10).map(|i| format!("c{i}")).collect();
         let s = category_splits(&cats);
         assert_eq!(s.values().filter(|v| **v == "test").count(), 2);

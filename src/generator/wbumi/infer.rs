@@ -12,15 +12,13 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::data::{ALIGNED, CONTEXT};
+use super::data::{context_rows, encode_oracle, OracleMode, ALIGNED, CONTEXT};
 use super::model::Dit;
-use super::repr::{
-    decode_body, encode_body, encode_ee, sample_look_ahead, Anchor, BODY_DIM, EE_DIM,
-};
+use super::repr::{decode_body, encode_body, encode_ee, Anchor, BODY_DIM};
 use super::train::{history_mask, load, Checkpoint};
 use crate::generator::{
     EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, FPS, HISTORY, LOOK_AHEAD,
-    LOOK_AHEAD_STRIDE, PRIMITIVE, PRIMITIVES_PER_REPLAN,
+    PRIMITIVE, PRIMITIVES_PER_REPLAN,
 };
 use crate::robot::{g1_frames, Configuration, RobotModel};
 
@@ -86,6 +84,29 @@ impl WbumiGenerator {
         ee: &[EeFrame],
         seed: u64,
     ) -> Result<Vec<Configuration>, GeneratorError> {
+        self.primitive_with_oracle(history, ee, None, seed)
+    }
+
+    /// Whether the checkpoint takes the oracle root / feet conditions.
+    pub fn has_oracle_inputs(&self) -> bool {
+        self.checkpoint.options.config.oracle
+    }
+
+    /// [`Self::primitive`] with the oracle conditions (offline evaluation): `oracle` holds
+    /// the ground-truth root and joints and the ankle positions (world) of the same H + F + K
+    /// frames as `ee`, and the conditions to give.
+    pub fn primitive_with_oracle(
+        &self,
+        history: &[Configuration],
+        ee: &[EeFrame],
+        oracle: Option<(&[Configuration], &[[Vector3<f64>; 2]], OracleMode)>,
+        seed: u64,
+    ) -> Result<Vec<Configuration>, GeneratorError> {
+        if oracle.is_some_and(|o| o.2 != OracleMode::None) && !self.has_oracle_inputs() {
+            return Err(GeneratorError::Input(
+                "this checkpoint was trained without oracle inputs".into(),
+            ));
+        }
         let st = &self.checkpoint.standardizer;
         let dev = Device::Cpu;
         let anchor = Anchor::of(&history[0].base);
@@ -106,22 +127,24 @@ impl WbumiGenerator {
         let body = encode_body(history, &contacts, None, &anchor);
         let hands: Vec<[Isometry3<f64>; 2]> = ee.iter().map(|e| [e.left, e.right]).collect();
         let ee_all = encode_ee(&hands, &hands[0], None, &anchor);
-        let mut ee_rows = ee_all[..ALIGNED].to_vec();
-        ee_rows.extend(sample_look_ahead(
-            &ee_all,
-            ALIGNED,
-            LOOK_AHEAD,
-            LOOK_AHEAD_STRIDE,
-        ));
-        let mut ctx = st.ee(&ee_rows);
+        let ee_rows = context_rows(&ee_all);
+        let (oracle_rows, mode) = match oracle {
+            Some((frames, ankles, mode)) if mode != OracleMode::None => {
+                (context_rows(&encode_oracle(frames, ankles, &anchor)), mode)
+            }
+            _ => (Vec::new(), OracleMode::None),
+        };
+        let cfg = &self.checkpoint.options.config;
+        let cd = cfg.cond_dim();
+        let mut ctx = st.condition(&ee_rows, &oracle_rows, mode, cfg.oracle);
         if !self.look_ahead {
-            for v in &mut ctx[ALIGNED * EE_DIM..] {
+            for v in &mut ctx[ALIGNED * cd..] {
                 *v = 0.0;
             }
         }
-        let ee_t = Tensor::from_vec(ctx[..ALIGNED * EE_DIM].to_vec(), (1, ALIGNED, EE_DIM), &dev)
+        let ee_t = Tensor::from_vec(ctx[..ALIGNED * cd].to_vec(), (1, ALIGNED, cd), &dev)
             .map_err(Self::err)?;
-        let ctx_t = Tensor::from_vec(ctx, (1, CONTEXT, EE_DIM), &dev).map_err(Self::err)?;
+        let ctx_t = Tensor::from_vec(ctx, (1, CONTEXT, cd), &dev).map_err(Self::err)?;
         let hist_t =
             Tensor::from_vec(st.body(&body), (1, HISTORY, BODY_DIM), &dev).map_err(Self::err)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -1,9 +1,10 @@
 //! The WB-UMI generator (paper section "WB-UMI: Real-Time EE-Conditioned Generation"): the
 //! representations ([`repr`]), training windows and standardization ([`data`]), the
-//! conditional DiT ([`model`]), masked flow-matching training ([`train`]) and streaming
+//! conditional DiT ([`model`]), differentiable FK for the losses ([`fk`]), masked flow-matching training ([`train`]) and streaming
 //! inference as a [`crate::generator::Generator`] ([`infer`]).
 
 pub mod data;
+pub mod fk;
 pub mod infer;
 pub mod model;
 pub mod offline;

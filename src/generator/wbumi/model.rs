@@ -33,6 +33,10 @@ pub struct DitConfig {
     pub body_tokens: usize,
     /// Context tokens (H + F + K / d).
     pub context_tokens: usize,
+    /// Whether the condition carries the oracle root / feet features and their flags
+    /// ([`super::data::COND_DIM_ORACLE`] features per token instead of 50).
+    #[serde(default)]
+    pub oracle: bool,
 }
 
 impl DitConfig {
@@ -46,6 +50,7 @@ impl DitConfig {
             mlp_ratio: 4,
             body_tokens: 40,
             context_tokens: 48,
+            oracle: true,
         }
     }
 
@@ -57,6 +62,15 @@ impl DitConfig {
             width: 384,
             heads: 6,
             ..Self::small()
+        }
+    }
+
+    /// Condition features per token.
+    pub fn cond_dim(&self) -> usize {
+        if self.oracle {
+            super::data::COND_DIM_ORACLE
+        } else {
+            EE_DIM
         }
     }
 
@@ -117,7 +131,13 @@ impl Attention {
         let k = split(self.k.forward(kv)?, m)?;
         let v = split(self.v.forward(kv)?, m)?;
         let att = (q.matmul(&k.t()?)? / (hd as f64).sqrt())?;
-        let att = candle_nn::ops::softmax_last_dim(&att)?;
+        // candle's fused softmax has no backward (its gradient is silently dropped): train
+        // through the composed one, infer with the fused one (the same function)
+        let att = if att.track_op() {
+            candle_nn::ops::softmax(&att, D::Minus1)?
+        } else {
+            candle_nn::ops::softmax_last_dim(&att)?
+        };
         let y = att.matmul(&v)?.transpose(1, 2)?.reshape((b, n, w))?;
         self.o.forward(&y)
     }
@@ -151,7 +171,7 @@ impl Block {
         let h = modulate(&norm(&x)?, &m[3], &m[4])?;
         let x = (&x + gate(&m[5], self.cross.forward(&h, ctx)?)?)?;
         let h = modulate(&norm(&x)?, &m[6], &m[7])?;
-        let y = self.fc2.forward(&self.fc1.forward(&h)?.gelu()?)?;
+        let y = self.fc2.forward(&self.fc1.forward(&h)?.gelu_erf()?)?;
         &x + gate(&m[8], y)?
     }
 }
@@ -193,8 +213,8 @@ impl Dit {
         };
         Ok(Self {
             config: config.clone(),
-            body_in: linear(BODY_DIM + EE_DIM + 1, w, vb.pp("body_in"))?,
-            ctx_in: linear(EE_DIM, w, vb.pp("ctx_in"))?,
+            body_in: linear(BODY_DIM + config.cond_dim() + 1, w, vb.pp("body_in"))?,
+            ctx_in: linear(config.cond_dim(), w, vb.pp("ctx_in"))?,
             body_pos: vb.get_with_hints((config.body_tokens, w), "body_pos", init)?,
             ctx_pos: vb.get_with_hints((config.context_tokens, w), "ctx_pos", init)?,
             t1: linear(w, w, vb.pp("t1"))?,
@@ -207,9 +227,10 @@ impl Dit {
         })
     }
 
-    /// The velocity `v_θ` for noisy states `z` (B, N, 73), the time-aligned EE features
-    /// `ee` (B, N, 50), the history mask `mask` (B, N, 1; 1 = history), the EE context `ctx`
-    /// (B, M, 50) and flow times `tau` (B,). All standardized, f32.
+    /// The velocity `v_θ` for noisy states `z` (B, N, 73), the time-aligned condition
+    /// features `ee` (B, N, C), the history mask `mask` (B, N, 1; 1 = history), the context
+    /// `ctx` (B, M, C) and flow times `tau` (B,); C = [`DitConfig::cond_dim`]. All
+    /// standardized, f32.
     pub fn forward(
         &self,
         z: &Tensor,
@@ -244,12 +265,28 @@ impl Dit {
 /// weights `N(0, 1/fan_in)`, biases 0, position embeddings `N(0, 0.02²)`, and, as DiT's
 /// adaLN-Zero, the modulation and output layers 0 (every block starts as the identity).
 pub fn new_model(config: &DitConfig, seed: u64) -> Result<(Dit, candle_nn::VarMap)> {
-    use rand::SeedableRng;
-    use rand_distr::Distribution;
     let dev = Device::Cpu;
     let varmap = candle_nn::VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
     let model = Dit::new(config, vb)?;
+    seeded_init(&varmap, seed, &|name| {
+        name.contains("ada") || name.starts_with("out.")
+    })?;
+    Ok((model, varmap))
+}
+
+/// Overwrites every variable of `varmap` in name order from `seed` (candle's CPU generator
+/// cannot be seeded): weights (rank ≥ 2) `N(0, 1/fan_in)` with fan_in the product of all
+/// but the first dimension, biases and the variables `zero` names 0, position embeddings
+/// (`*_pos`) `N(0, 0.02²)`.
+pub fn seeded_init(
+    varmap: &candle_nn::VarMap,
+    seed: u64,
+    zero: &dyn Fn(&str) -> bool,
+) -> Result<()> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let dev = Device::Cpu;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let data = varmap.data().lock().expect("var map lock");
     let mut names: Vec<&String> = data.keys().collect();
@@ -258,18 +295,15 @@ pub fn new_model(config: &DitConfig, seed: u64) -> Result<(Dit, candle_nn::VarMa
         let var = &data[name];
         let dims = var.dims().to_vec();
         let n: usize = dims.iter().product();
-        let zero = name.contains("ada")
-            || name.starts_with("out.")
-            || name.ends_with(".bias")
-            || name == "bias";
+        let is_zero = zero(name) || name.ends_with(".bias") || name == "bias";
         let std = if name.ends_with("_pos") {
             0.02
-        } else if dims.len() == 2 {
-            1.0 / (dims[1] as f64).sqrt()
+        } else if dims.len() >= 2 {
+            1.0 / (dims[1..].iter().product::<usize>() as f64).sqrt()
         } else {
             0.0
         };
-        let values: Vec<f32> = if zero || std == 0.0 {
+        let values: Vec<f32> = if is_zero || std == 0.0 {
             vec![0.0; n]
         } else {
             let normal = rand_distr::Normal::new(0.0, std).expect("std > 0");
@@ -277,8 +311,7 @@ pub fn new_model(config: &DitConfig, seed: u64) -> Result<(Dit, candle_nn::VarMa
         };
         var.set(&Tensor::from_vec(values, dims.as_slice(), &dev)?)?;
     }
-    drop(data);
-    Ok((model, varmap))
+    Ok(())
 }
 
 #[cfg(test)]
@@ -292,9 +325,10 @@ mod tests {
         let dev = Device::Cpu;
         let b = 2;
         let z = Tensor::randn(0f32, 1.0, (b, 40, BODY_DIM), &dev).unwrap();
-        let ee = Tensor::randn(0f32, 1.0, (b, 40, EE_DIM), &dev).unwrap();
+        let c = cfg.cond_dim();
+        let ee = Tensor::randn(0f32, 1.0, (b, 40, c), &dev).unwrap();
         let mask = Tensor::zeros((b, 40, 1), DType::F32, &dev).unwrap();
-        let ctx = Tensor::randn(0f32, 1.0, (b, 48, EE_DIM), &dev).unwrap();
+        let ctx = Tensor::randn(0f32, 1.0, (b, 48, c), &dev).unwrap();
         let tau = Tensor::new(&[0.1f32, 0.9], &dev).unwrap();
         let v = m.forward(&z, &ee, &mask, &ctx, &tau).unwrap();
         assert_eq!(v.dims(), &[b, 40, BODY_DIM]);
@@ -339,5 +373,22 @@ mod tests {
             .to_scalar::<f32>()
             .unwrap();
         assert!(d > 1e-3, "{d}");
+        // every parameter receives a gradient (a fused op without backward would silently
+        // cut the attention's query and key weights off)
+        let v = m.forward(&z, &ee, &mask, &ctx, &tau).unwrap();
+        let grads = v.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        for (name, var) in vars.data().lock().unwrap().iter() {
+            let g = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{name} has no gradient"));
+            let s = g
+                .abs()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(s > 0.0, "{name}: zero gradient");
+        }
     }
 }

@@ -6,7 +6,7 @@
 use nalgebra::{Isometry3, Quaternion, Vector3};
 use serde::Serialize;
 
-use super::data::ClipKinematics;
+use super::data::{ClipKinematics, OracleMode};
 use super::infer::WbumiGenerator;
 use crate::generator::{EeFrame, HISTORY, LOOK_AHEAD, PRIMITIVE};
 use crate::metrics;
@@ -33,6 +33,9 @@ pub struct OfflineRow {
     pub joint_rot_deg: f64,
     /// Global FK joint-position error (m).
     pub joint_pos_m: f64,
+    /// FID of the generated clips against the clips themselves (the frozen encoder of
+    /// [`crate::fid`]); `None` without an encoder or with fewer than 2 clips.
+    pub fid: Option<f64>,
 }
 
 /// The paper's Table `tab:offline` rows (EE pos cm, EE vel m/s, EE orient deg, foot vel m/s,
@@ -118,6 +121,7 @@ fn clip_figures(
 pub fn autoregressive(
     generator: &WbumiGenerator,
     clip: &ClipKinematics,
+    mode: OracleMode,
     seed: u64,
 ) -> Result<Vec<Configuration>, crate::generator::GeneratorError> {
     let n = clip.frames.len();
@@ -135,7 +139,15 @@ pub fn autoregressive(
     while HISTORY + (p + 1) * PRIMITIVE + LOOK_AHEAD <= n {
         let start = p * PRIMITIVE;
         let window: Vec<EeFrame> = ee[start..start + HISTORY + PRIMITIVE + LOOK_AHEAD].to_vec();
-        let prim = generator.primitive(&history, &window, seed.wrapping_add(p as u64))?;
+        let span = start..start + HISTORY + PRIMITIVE + LOOK_AHEAD;
+        let oracle = (mode != OracleMode::None)
+            .then(|| (&clip.frames[span.clone()], &clip.ankles[span.clone()], mode));
+        let prim = generator.primitive_with_oracle(
+            &history,
+            &window,
+            oracle,
+            seed.wrapping_add(p as u64),
+        )?;
         out.extend(prim.iter().cloned());
         let mut all = history.clone();
         all.extend(prim);
@@ -145,12 +157,15 @@ pub fn autoregressive(
     Ok(out)
 }
 
-/// Evaluates `generator` on the clips; `condition` names the row.
+/// Evaluates `generator` on the clips with the oracle conditions `mode`; `condition` names
+/// the row.
 pub fn evaluate(
     model: &RobotModel,
     generator: &WbumiGenerator,
     clips: &[ClipKinematics],
     condition: &str,
+    mode: OracleMode,
+    encoder: Option<&crate::fid::MotionEncoder>,
     fps: f64,
 ) -> OfflineRow {
     let mut row = OfflineRow {
@@ -158,8 +173,9 @@ pub fn evaluate(
         ..Default::default()
     };
     let mut sums = [0.0; 6];
+    let (mut gen_set, mut gt_set) = (Vec::new(), Vec::new());
     for (i, c) in clips.iter().enumerate() {
-        let Ok(generated) = autoregressive(generator, c, i as u64) else {
+        let Ok(generated) = autoregressive(generator, c, mode, i as u64) else {
             continue;
         };
         if generated.is_empty() {
@@ -172,8 +188,11 @@ pub fn evaluate(
             }
             row.clips += 1;
             row.frames += generated.len();
+            gt_set.push(gt.to_vec());
+            gen_set.push(generated);
         }
     }
+    row.fid = encoder.and_then(|e| crate::fid::fid_of_clips(e, &gen_set, &gt_set).ok());
     let n = row.clips.max(1) as f64;
     row.ee_pos_cm = sums[0] / n;
     row.ee_vel_m_s = sums[1] / n;
@@ -189,11 +208,11 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
     let mut s = String::from("| Condition | EE pos. (cm) | EE vel. (m/s) | EE orient. (deg) | Foot vel. (m/s) | Joint rot. (deg) | Joint pos. (m) | FID |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
         s.push_str(&format!(
-            "| wbumi: {} ({} clips, {} frames) | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | n/a |\n",
-            r.condition, r.clips, r.frames, r.ee_pos_cm, r.ee_vel_m_s, r.ee_orient_deg, r.foot_vel_m_s, r.joint_rot_deg, r.joint_pos_m
+            "| wbumi: {} ({} clips, {} frames) | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {} |\n",
+            r.condition, r.clips, r.frames, r.ee_pos_cm, r.ee_vel_m_s, r.ee_orient_deg, r.foot_vel_m_s, r.joint_rot_deg, r.joint_pos_m,
+            r.fid.map_or("n/a".into(), |f| format!("{f:.4}"))
         ));
     }
-    s.push_str("| wbumi: EE+root (oracle) | not trained | | | | | | |\n| wbumi: EE+root+feet (oracle) | not trained | | | | | | |\n");
     s.push_str(&format!(
         "| wbumi: reference motion | - | - | - | {reference_foot_vel:.4} | - | - | - |\n"
     ));

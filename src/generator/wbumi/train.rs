@@ -1,7 +1,15 @@
 //! Masked conditional flow matching (eqs. `eq:masked-flow-path` .. `eq:total-method-loss`):
 //! the history is fixed, the future moves from noise (τ = 0) to the data (τ = 1); the model
-//! predicts the velocity; losses on the velocity (L_FM), the clean estimate (L_state) and its
-//! first and second frame differences (the feature part of L_coord).
+//! predicts the velocity; losses on the velocity (L_FM) and on the clean estimate: L_state
+//! (features, with ℓ_root: root placement and the consistency of the root and joint
+//! increments with the poses), L_EE (FK hands against the frame-aligned targets), L_coord
+//! (FK link positions, first and second feature differences) and L_skate (ankle speed under
+//! the recorded contact, contact likelihood). FK is [`super::fk::TensorFk`].
+//!
+//! Weights (all terms are means over their elements; positions in metres): L_EE =
+//! 100 ‖Δp‖² + 10 ‖ΔR‖²_F; the FK term of L_coord 100 ‖Δp‖²; ℓ_root 100 × (root position +
+//! increment consistency); L_skate = ‖v_ankle (m/s)‖² under contact + 0.1 BCE(contact).
+//! The factor 100 puts a 10 cm error at 1/3, about the size of L_FM late in training.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -12,10 +20,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::data::{Standardizer, Window, ALIGNED, CONTEXT};
+use super::data::{OracleMode, Standardizer, Window, ALIGNED, CONTEXT};
+use super::fk::{TensorFk, FK_ANKLES, FK_HANDS};
 use super::model::{new_model, Dit, DitConfig};
-use super::repr::{BODY_DIM, EE_DIM};
+use super::repr::{BODY_DIM, CONTACT_AT, JOINTS_AT, JOINT_INC_AT, NJ};
 use crate::generator::HISTORY;
+use crate::robot::RobotModel;
 
 /// Errors of training and loading.
 #[derive(Debug, thiserror::Error)]
@@ -55,6 +65,14 @@ pub struct TrainOptions {
     pub look_ahead_dropout: f64,
     /// Weight of the second-difference term.
     pub accel_weight: f64,
+    /// Weight of the FK-based losses (L_EE, FK part of L_coord, ℓ_root, L_skate); 0 turns
+    /// them off (what the first shipped checkpoint was trained with).
+    #[serde(default)]
+    pub fk_weight: f64,
+    /// Probabilities of training a window with the oracle root, and with the oracle root
+    /// and feet (models with `config.oracle`); the rest is EE only.
+    #[serde(default)]
+    pub oracle_probs: [f64; 2],
 }
 
 impl Default for TrainOptions {
@@ -67,6 +85,8 @@ impl Default for TrainOptions {
             seed: 0,
             look_ahead_dropout: 0.2,
             accel_weight: 1.0,
+            fk_weight: 1.0,
+            oracle_probs: [0.2, 0.2],
         }
     }
 }
@@ -92,35 +112,173 @@ pub struct Checkpoint {
 pub struct Batch {
     /// Body states (B, H + F, 73), standardized.
     pub body: Tensor,
-    /// Aligned EE features (B, H + F, 50).
+    /// Aligned condition features (B, H + F, C).
     pub ee: Tensor,
-    /// EE context (B, H + F + K / d, 50).
+    /// Condition context (B, H + F + K / d, C).
     pub ctx: Tensor,
 }
 
-/// Builds the tensors of `windows[idx]`.
+/// Builds the tensors of `windows[idx]`, window `k` with the oracle conditions `modes[k]`
+/// (ignored unless the model has oracle inputs, `config.oracle`).
 pub fn batch(
     windows: &[Window],
     idx: &[usize],
+    modes: &[OracleMode],
     st: &Standardizer,
+    config: &DitConfig,
     dev: &Device,
 ) -> Result<Batch, TrainError> {
     let b = idx.len();
+    let c = config.cond_dim();
     let mut body = Vec::with_capacity(b * ALIGNED * BODY_DIM);
-    let mut ee = Vec::with_capacity(b * ALIGNED * EE_DIM);
-    let mut ctx = Vec::with_capacity(b * CONTEXT * EE_DIM);
-    for &i in idx {
+    let mut ee = Vec::with_capacity(b * ALIGNED * c);
+    let mut ctx = Vec::with_capacity(b * CONTEXT * c);
+    for (k, &i) in idx.iter().enumerate() {
         let w = &windows[i];
         body.extend(st.body(&w.body));
-        let e = st.ee(&w.ee);
-        ee.extend_from_slice(&e[..ALIGNED * EE_DIM]);
+        let mode = modes.get(k).copied().unwrap_or(OracleMode::None);
+        let e = st.condition(&w.ee, &w.oracle, mode, config.oracle);
+        ee.extend_from_slice(&e[..ALIGNED * c]);
         ctx.extend(e);
     }
     Ok(Batch {
         body: Tensor::from_vec(body, (b, ALIGNED, BODY_DIM), dev)?,
-        ee: Tensor::from_vec(ee, (b, ALIGNED, EE_DIM), dev)?,
-        ctx: Tensor::from_vec(ctx, (b, CONTEXT, EE_DIM), dev)?,
+        ee: Tensor::from_vec(ee, (b, ALIGNED, c), dev)?,
+        ctx: Tensor::from_vec(ctx, (b, CONTEXT, c), dev)?,
     })
+}
+
+/// What the FK-based losses need: the FK chains and the body standardization as tensors.
+pub struct LossGeometry {
+    fk: TensorFk,
+    mean: Tensor,
+    std: Tensor,
+    weight: f64,
+}
+
+impl LossGeometry {
+    /// For `robot` with the statistics of `st`; `weight` scales all FK-based terms.
+    pub fn new(robot: &RobotModel, st: &Standardizer, weight: f64) -> Result<Self, TrainError> {
+        let fk = TensorFk::g1_loss_links(robot).map_err(TrainError::NoData)?;
+        let t = |v: &[f64]| -> Result<Tensor, TrainError> {
+            let v: Vec<f32> = v.iter().map(|x| *x as f32).collect();
+            Ok(Tensor::from_vec(v, (1, 1, BODY_DIM), &Device::Cpu)?)
+        };
+        Ok(Self {
+            fk,
+            mean: t(&st.body_mean)?,
+            std: t(&st.body_std)?,
+            weight,
+        })
+    }
+
+    /// Raw features (B, T, 73) of standardized ones.
+    fn raw(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        x.broadcast_mul(&self.std)?.broadcast_add(&self.mean)
+    }
+}
+
+/// The terms of one batch's loss.
+pub struct LossTerms {
+    /// The weighted sum.
+    pub total: Tensor,
+    /// L_FM.
+    pub fm: Tensor,
+    /// L_state (features + ℓ_root).
+    pub state: Tensor,
+    /// L_coord.
+    pub coord: Tensor,
+    /// L_EE.
+    pub ee: Tensor,
+    /// L_skate.
+    pub skate: Tensor,
+}
+
+/// The FK-based terms for clean estimates `x_hat` and data `x1` (B, F, 73, standardized),
+/// `last` the last history frame (B, 1, 73): (ℓ_root, L_EE, FK part of L_coord, L_skate).
+/// Each sample is weighted by its flow time τ (normalized by the batch mean): near τ = 0 the
+/// clean estimate is about the data mean and its FK poses and foot speeds mean nothing.
+fn fk_terms(
+    g: &LossGeometry,
+    x_hat: &Tensor,
+    x1: &Tensor,
+    last: &Tensor,
+    tau: &Tensor,
+) -> candle_core::Result<(Tensor, Tensor, Tensor, Tensor)> {
+    let (b, nf, _) = x_hat.dims3()?;
+    let seq_hat = g.raw(&Tensor::cat(&[last, x_hat], 1)?)?;
+    let seq = g.raw(&Tensor::cat(&[last, x1], 1)?)?.detach();
+    let n = b * (nf + 1);
+    let fk_hat = g.fk.forward(&seq_hat.reshape((n, BODY_DIM))?)?;
+    let fk_gt = g.fk.forward(&seq.reshape((n, BODY_DIM))?)?;
+    // future frames only: drop the history frame of each sequence
+    let fut = |t: &Tensor| -> candle_core::Result<Tensor> {
+        let dims = t.dims().to_vec();
+        let mut shape = vec![b, nf + 1];
+        shape.extend_from_slice(&dims[1..]);
+        t.reshape(shape)?.narrow(1, 1, nf)
+    };
+    let wsum = tau.mean_all()?.affine(1.0, 1e-6)?;
+    // τ-weighted mean over a (B, ...) tensor
+    let wmean = |t: &Tensor| -> candle_core::Result<Tensor> {
+        let mut shape = vec![b];
+        shape.extend(std::iter::repeat_n(1, t.rank() - 1));
+        t.broadcast_mul(&tau.reshape(shape)?)?
+            .mean_all()?
+            .broadcast_div(&wsum)
+    };
+    let mse = |a: &Tensor, c: &Tensor| wmean(&(a - c)?.sqr()?);
+    // L_EE: hand positions and rotations
+    let mut l_ee = Tensor::zeros((), candle_core::DType::F32, x_hat.device())?;
+    for h in FK_HANDS {
+        let p = (mse(&fut(&fk_hat[h].1)?, &fut(&fk_gt[h].1)?)? * 100.0)?;
+        let r = (mse(&fut(&fk_hat[h].0)?, &fut(&fk_gt[h].0)?)? * 10.0)?;
+        l_ee = ((l_ee + p)? + r)?;
+    }
+    // FK part of L_coord: all loss links' positions
+    let ph = super::fk::stack_positions(&fk_hat)?;
+    let pg = super::fk::stack_positions(&fk_gt)?;
+    let l_fk = (mse(&fut(&ph)?, &fut(&pg)?)? * 100.0)?;
+    // ℓ_root: root placement, and increments consistent with the poses
+    let d1 =
+        |t: &Tensor| -> candle_core::Result<Tensor> { t.narrow(1, 1, nf)? - t.narrow(1, 0, nf)? };
+    let pos = |t: &Tensor| -> candle_core::Result<Tensor> {
+        Tensor::cat(&[t.narrow(2, 9, 2)?, t.narrow(2, 8, 1)?], 2)
+    };
+    let place = mse(
+        &pos(&seq_hat)?.narrow(1, 1, nf)?,
+        &pos(&seq)?.narrow(1, 1, nf)?,
+    )?;
+    let inc_t = mse(
+        &seq_hat.narrow(2, 5, 3)?.narrow(1, 1, nf)?,
+        &d1(&pos(&seq_hat)?)?,
+    )?;
+    let (s, c) = (seq_hat.narrow(2, 11, 1)?, seq_hat.narrow(2, 12, 1)?);
+    let sin_dyaw = (s.narrow(1, 1, nf)? * c.narrow(1, 0, nf)?
+        - (c.narrow(1, 1, nf)? * s.narrow(1, 0, nf)?)?)?;
+    let inc_yaw = mse(&seq_hat.narrow(2, 4, 1)?.narrow(1, 1, nf)?, &sin_dyaw)?;
+    let inc_q = mse(
+        &seq_hat.narrow(2, JOINT_INC_AT, NJ)?.narrow(1, 1, nf)?,
+        &d1(&seq_hat.narrow(2, JOINTS_AT, NJ)?)?,
+    )?;
+    let l_root = ((((place + inc_t)? + inc_yaw)? + inc_q)? * 100.0)?;
+    // L_skate: ankle speed under the recorded contact; contact likelihood
+    let mut l_skate = Tensor::zeros((), candle_core::DType::F32, x_hat.device())?;
+    for (s, a) in FK_ANKLES.into_iter().enumerate() {
+        let p = fk_hat[a].1.reshape((b, nf + 1, 3))?;
+        let v = (d1(&p)? * crate::generator::FPS)?;
+        let contact = seq.narrow(2, CONTACT_AT + s, 1)?.narrow(1, 1, nf)?;
+        let slip = wmean(&v.sqr()?.broadcast_mul(&contact)?)?;
+        let pc = seq_hat
+            .narrow(2, CONTACT_AT + s, 1)?
+            .narrow(1, 1, nf)?
+            .clamp(0.01f32, 0.99f32)?;
+        let bce =
+            wmean(&((&contact * pc.log()?)? + ((1.0 - &contact)? * (1.0 - &pc)?.log()?)?)?.neg()?)?;
+        l_skate = ((l_skate + slip)? + (bce * 0.1)?)?;
+    }
+    let w = g.weight;
+    Ok(((l_root * w)?, (l_ee * w)?, (l_fk * w)?, (l_skate * w)?))
 }
 
 /// The history mask (B, H + F, 1): 1 on the H history frames.
@@ -131,14 +289,15 @@ pub fn history_mask(b: usize, dev: &Device) -> Result<Tensor, TrainError> {
     Ok(Tensor::from_vec(m, (b, ALIGNED, 1), dev)?)
 }
 
-/// The losses of one batch: (total, L_FM, L_state, L_coord).
+/// The losses of one batch; `geometry` adds the FK-based terms.
 pub fn losses(
     model: &Dit,
     bt: &Batch,
     rng: &mut ChaCha8Rng,
     look_ahead_dropout: f64,
     accel_weight: f64,
-) -> Result<(Tensor, Tensor, Tensor, Tensor), TrainError> {
+    geometry: Option<&LossGeometry>,
+) -> Result<LossTerms, TrainError> {
     let dev = bt.body.device();
     let b = bt.body.dim(0)?;
     let nf = ALIGNED - HISTORY;
@@ -184,9 +343,26 @@ pub fn losses(
     let v_gt = d1(&seq)?;
     let l_vel = (&v_hat - &v_gt)?.sqr()?.mean_all()?;
     let l_acc = (d1(&v_hat)? - d1(&v_gt)?)?.sqr()?.mean_all()?;
-    let l_coord = (&l_vel + (l_acc * accel_weight)?)?;
-    let total = ((&l_fm + &l_state)? + &l_coord)?;
-    Ok((total, l_fm, l_state, l_coord))
+    let mut l_coord = (&l_vel + (l_acc * accel_weight)?)?;
+    let mut l_state = l_state;
+    let zero = Tensor::zeros((), DType::F32, dev)?;
+    let (mut l_ee, mut l_skate) = (zero.clone(), zero);
+    if let Some(g) = geometry {
+        let (root, ee, fk, skate) = fk_terms(g, &x_hat, &x1, &last, &tau)?;
+        l_state = (l_state + root)?;
+        l_coord = (l_coord + fk)?;
+        l_ee = ee;
+        l_skate = skate;
+    }
+    let total = ((((&l_fm + &l_state)? + &l_coord)? + &l_ee)? + &l_skate)?;
+    Ok(LossTerms {
+        total,
+        fm: l_fm,
+        state: l_state,
+        coord: l_coord,
+        ee: l_ee,
+        skate: l_skate,
+    })
 }
 
 /// One line of the loss log.
@@ -202,6 +378,12 @@ pub struct LossRow {
     pub state: f64,
     /// L_coord.
     pub coord: f64,
+    /// L_EE.
+    #[serde(default)]
+    pub ee: f64,
+    /// L_skate.
+    #[serde(default)]
+    pub skate: f64,
     /// Validation L_FM (at validation steps).
     pub val_fm: Option<f64>,
     /// Learning rate.
@@ -220,6 +402,7 @@ fn file_err(file: &Path, e: impl std::fmt::Display) -> TrainError {
 /// `resume` continues from the checkpoint in `out` (weights and step; the optimizer state
 /// starts afresh).
 pub fn train(
+    robot: &RobotModel,
     train: &[Window],
     val: &[Window],
     opts: &TrainOptions,
@@ -234,6 +417,11 @@ pub fn train(
     let dev = Device::Cpu;
     let (model, mut varmap) = new_model(&opts.config, opts.seed)?;
     let st = Standardizer::fit(train);
+    let geometry = if opts.fk_weight > 0.0 {
+        Some(LossGeometry::new(robot, &st, opts.fk_weight)?)
+    } else {
+        None
+    };
     let mut start = 0;
     let weights = out.join("model.safetensors");
     if resume && weights.exists() {
@@ -253,31 +441,40 @@ pub fn train(
     } else {
         Vec::new()
     };
-    let warm = (opts.steps / 20).max(1);
     let mut last = (0.0, None);
     let clock = Instant::now();
     for step in start..opts.steps {
-        let lr = if step < warm {
-            opts.lr * (step + 1) as f64 / warm as f64
-        } else {
-            let p = (step - warm) as f64 / (opts.steps - warm).max(1) as f64;
-            opts.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
-        };
+        let lr = learning_rate(opts.lr, step, opts.steps);
         opt.set_learning_rate(lr);
         let idx: Vec<usize> = (0..opts.batch)
             .map(|_| rng.random_range(0..train.len()))
             .collect();
-        let bt = batch(train, &idx, &st, &dev)?;
-        let (total, fm, state, coord) = losses(
+        let modes: Vec<OracleMode> = idx
+            .iter()
+            .map(|_| {
+                let u = rng.random::<f64>();
+                if u < opts.oracle_probs[0] {
+                    OracleMode::Root
+                } else if u < opts.oracle_probs[0] + opts.oracle_probs[1] {
+                    OracleMode::RootFeet
+                } else {
+                    OracleMode::None
+                }
+            })
+            .collect();
+        let bt = batch(train, &idx, &modes, &st, &opts.config, &dev)?;
+        let terms = losses(
             &model,
             &bt,
             &mut rng,
             opts.look_ahead_dropout,
             opts.accel_weight,
+            geometry.as_ref(),
         )?;
-        opt.backward_step(&total)?;
+        let total = &terms.total;
+        opt.backward_step(total)?;
         let scalar = |t: &Tensor| -> Result<f64, TrainError> { Ok(t.to_scalar::<f32>()? as f64) };
-        let tv = scalar(&total)?;
+        let tv = scalar(total)?;
         if !tv.is_finite() {
             return Err(TrainError::NoData(format!(
                 "the loss became {tv} at step {step}"
@@ -288,9 +485,9 @@ pub fn train(
             let mut vr = ChaCha8Rng::seed_from_u64(12345);
             let n = val.len().min(256);
             let idx: Vec<usize> = (0..n).map(|i| i * val.len() / n).collect();
-            let vb = batch(val, &idx, &st, &dev)?;
+            let vb = batch(val, &idx, &[], &st, &opts.config, &dev)?;
             Some(scalar(
-                &losses(&model, &vb, &mut vr, 0.0, opts.accel_weight)?.1,
+                &losses(&model, &vb, &mut vr, 0.0, opts.accel_weight, None)?.fm,
             )?)
         } else {
             None
@@ -298,9 +495,11 @@ pub fn train(
         let row = LossRow {
             step,
             total: tv,
-            fm: scalar(&fm)?,
-            state: scalar(&state)?,
-            coord: scalar(&coord)?,
+            fm: scalar(&terms.fm)?,
+            state: scalar(&terms.state)?,
+            coord: scalar(&terms.coord)?,
+            ee: scalar(&terms.ee)?,
+            skate: scalar(&terms.skate)?,
             val_fm,
             lr,
         };
@@ -319,33 +518,49 @@ pub fn train(
     read_json(&out.join("config.json"))
 }
 
-/// The loss curves as an SVG plot: training total and L_FM (50-step means), validation L_FM.
-pub fn loss_plot_svg(rows: &[LossRow]) -> String {
+/// The learning rate at `step` of `steps`: linear warm-up over the first 5 % to `peak`, then
+/// cosine decay to 10 % of it.
+pub fn learning_rate(peak: f64, step: usize, steps: usize) -> f64 {
+    let warm = (steps / 20).max(1);
+    if step < warm {
+        peak * (step + 1) as f64 / warm as f64
+    } else {
+        let p = (step - warm) as f64 / (steps - warm).max(1) as f64;
+        peak * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()))
+    }
+}
+
+/// Means of `f` over consecutive chunks of 50 rows, at each chunk's first step.
+pub fn chunk_means<R>(
+    rows: &[R],
+    step: &dyn Fn(&R) -> usize,
+    f: &dyn Fn(&R) -> f64,
+) -> Vec<(f64, f64)> {
+    rows.chunks(50)
+        .map(|c| {
+            (
+                step(&c[0]) as f64,
+                c.iter().map(f).sum::<f64>() / c.len() as f64,
+            )
+        })
+        .collect()
+}
+
+/// Loss curves as an SVG line plot (x: step), one labelled series per entry.
+pub fn loss_curves_svg(
+    title: &str,
+    series: Vec<(Vec<(f64, f64)>, plotters::style::RGBColor, &str)>,
+) -> String {
     use plotters::prelude::*;
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (800, 400)).into_drawing_area();
         let _ = root.fill(&WHITE);
-        let smooth = |f: &dyn Fn(&LossRow) -> f64| -> Vec<(f64, f64)> {
-            rows.chunks(50)
-                .map(|c| {
-                    (
-                        c[0].step as f64,
-                        c.iter().map(f).sum::<f64>() / c.len() as f64,
-                    )
-                })
-                .collect()
-        };
-        let total = smooth(&|r| r.total);
-        let fm = smooth(&|r| r.fm);
-        let val: Vec<(f64, f64)> = rows
-            .iter()
-            .filter_map(|r| r.val_fm.map(|v| (r.step as f64, v)))
-            .collect();
-        let xmax = rows.last().map_or(1.0, |r| r.step as f64 + 1.0);
-        let ymax = total.iter().chain(&val).map(|p| p.1).fold(0.1, f64::max) * 1.05;
+        let points = || series.iter().flat_map(|s| s.0.iter());
+        let xmax = points().map(|p| p.0).fold(1.0, f64::max) + 1.0;
+        let ymax = points().map(|p| p.1).fold(0.1, f64::max) * 1.05;
         let Ok(mut chart) = ChartBuilder::on(&root)
-            .caption("WB-UMI training loss", ("sans-serif", 18))
+            .caption(title, ("sans-serif", 18))
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(45)
@@ -355,11 +570,7 @@ pub fn loss_plot_svg(rows: &[LossRow]) -> String {
             return svg;
         };
         let _ = chart.configure_mesh().x_desc("step").y_desc("loss").draw();
-        for (data, color, label) in [
-            (total, RED, "total (train)"),
-            (fm, BLUE, "L_FM (train)"),
-            (val, GREEN, "L_FM (val)"),
-        ] {
+        for (data, color, label) in series {
             if let Ok(a) = chart.draw_series(LineSeries::new(data, color.stroke_width(2))) {
                 a.label(label)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 15, y)], color));
@@ -375,7 +586,26 @@ pub fn loss_plot_svg(rows: &[LossRow]) -> String {
     svg
 }
 
-#[allow(clippy::too_many_arguments)]
+/// The loss curves as an SVG plot: training total, L_FM and L_EE (50-step means),
+/// validation L_FM.
+pub fn loss_plot_svg(rows: &[LossRow]) -> String {
+    use plotters::style::{BLUE, GREEN, MAGENTA, RED};
+    let step = |r: &LossRow| r.step;
+    let val: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| r.val_fm.map(|v| (r.step as f64, v)))
+        .collect();
+    loss_curves_svg(
+        "WB-UMI training loss",
+        vec![
+            (chunk_means(rows, &step, &|r| r.total), RED, "total (train)"),
+            (chunk_means(rows, &step, &|r| r.fm), BLUE, "L_FM (train)"),
+            (chunk_means(rows, &step, &|r| r.ee), MAGENTA, "L_EE (train)"),
+            (val, GREEN, "L_FM (val)"),
+        ],
+    )
+}
+
 fn save(
     varmap: &VarMap,
     model: &Dit,
@@ -401,15 +631,17 @@ fn save(
     };
     let json = serde_json::to_vec_pretty(&c).expect("checkpoint serializes");
     crate::motion::write_atomic(&out.join("config.json"), &json).map_err(|e| file_err(out, e))?;
-    let mut csv = String::from("step,total,fm,state,coord,val_fm,lr\n");
+    let mut csv = String::from("step,total,fm,state,coord,ee,skate,val_fm,lr\n");
     for r in rows {
         csv.push_str(&format!(
-            "{},{:.6},{:.6},{:.6},{:.6},{},{:.3e}\n",
+            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3e}\n",
             r.step,
             r.total,
             r.fm,
             r.state,
             r.coord,
+            r.ee,
+            r.skate,
             r.val_fm.map_or(String::new(), |v| format!("{v:.6}")),
             r.lr
         ));
@@ -433,8 +665,10 @@ fn read_loss_csv(path: &Path) -> Vec<LossRow> {
                 fm: c.get(2)?.parse().ok()?,
                 state: c.get(3)?.parse().ok()?,
                 coord: c.get(4)?.parse().ok()?,
-                val_fm: c.get(5).and_then(|v| v.parse().ok()),
-                lr: c.get(6)?.parse().ok()?,
+                ee: c.get(5)?.parse().ok()?,
+                skate: c.get(6)?.parse().ok()?,
+                val_fm: c.get(7).and_then(|v| v.parse().ok()),
+                lr: c.get(8)?.parse().ok()?,
             })
         })
         .collect()
@@ -449,7 +683,8 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, Train
 /// Writes a freshly initialized (untrained) checkpoint of `config` to `dir`, with identity
 /// standardization (for latency benchmarks and tests).
 pub fn write_untrained(config: &DitConfig, dir: &Path) -> Result<(), TrainError> {
-    use super::repr::{BODY_DIM, EE_DIM};
+    use super::data::ORACLE_DIM;
+    use super::repr::EE_DIM;
     let (model, varmap) = new_model(config, 0)?;
     std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
     let st = Standardizer {
@@ -457,6 +692,8 @@ pub fn write_untrained(config: &DitConfig, dir: &Path) -> Result<(), TrainError>
         body_std: vec![1.0; BODY_DIM],
         ee_mean: vec![0.0; EE_DIM],
         ee_std: vec![1.0; EE_DIM],
+        oracle_mean: vec![0.0; ORACLE_DIM],
+        oracle_std: vec![1.0; ORACLE_DIM],
     };
     let opts = TrainOptions {
         config: config.clone(),
@@ -508,7 +745,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("wbumi-train-{}", std::process::id()));
         let mut first = None;
         let mut last = 0.0;
-        let c = train(&w, &w[..4], &opts, &dir, false, &mut |r| {
+        let c = train(&model, &w, &w[..4], &opts, &dir, false, &mut |r| {
             first.get_or_insert(r.total);
             last = r.total;
         })
