@@ -7,7 +7,7 @@
 //! `real_*` runs on the CC-BY g1_moves clips in `../shared/data` and is skipped without them
 //! unless `WBUMI_REQUIRE_SHARED=1` is set (as `.ci/run` does).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -146,19 +146,10 @@ fn synthesized_motion_fid_sanity() {
     check_set(&encoder(), &motions);
 }
 
+mod common;
+
 fn shared_clips() -> Option<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/g1_moves");
-    if dir.is_dir() {
-        return Some(dir);
-    }
-    if std::env::var("WBUMI_REQUIRE_SHARED").is_ok() {
-        panic!(
-            "WBUMI_REQUIRE_SHARED is set but {} is missing",
-            dir.display()
-        );
-    }
-    eprintln!("skipped: {} not found", dir.display());
-    None
+    common::shared_with("data/g1_moves").map(|d| d.join("data/g1_moves"))
 }
 
 #[test]

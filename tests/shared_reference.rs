@@ -12,19 +12,10 @@ use rand_chacha::ChaCha8Rng;
 use wbumi::motion::{self, g1csv, npz, read_motion, Motion};
 use wbumi::robot::{load_g1, Configuration, RobotModel};
 
+mod common;
+
 fn shared() -> Option<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
-    if dir.join("reference").is_dir() {
-        return Some(dir);
-    }
-    if std::env::var("WBUMI_REQUIRE_SHARED").is_ok() {
-        panic!(
-            "WBUMI_REQUIRE_SHARED is set but {} is missing",
-            dir.display()
-        );
-    }
-    eprintln!("skipped: {} not found", dir.display());
-    None
+    common::shared_with("reference")
 }
 
 fn official(shared: &Path) -> RobotModel {
