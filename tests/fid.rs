@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
-use wbumi::fid::{default_encoder_dir, fid, MotionEncoder};
+use wbumi::fid::{default_encoder_dir, fid, fid_of_clips, MotionEncoder};
 use wbumi::generator::synth::Synthesizer;
 use wbumi::motion::Motion;
 use wbumi::robot::{load_g1, Configuration};
@@ -69,9 +69,7 @@ fn shuffled(clips: &[Clip]) -> Vec<Clip> {
 }
 
 fn fid_of(enc: &MotionEncoder, a: &[Clip], b: &[Clip]) -> f64 {
-    let (ea, _) = enc.set_embeddings(a).unwrap();
-    let (eb, _) = enc.set_embeddings(b).unwrap();
-    fid(&ea, &eb).unwrap()
+    fid_of_clips(enc, a, b).unwrap()
 }
 
 /// Runs every check on `motions` (split into alternate halves).

@@ -333,15 +333,6 @@ impl Standardizer {
             .collect()
     }
 
-    /// Standardized EE rows, f32, flattened.
-    pub fn ee(&self, rows: &[[f64; EE_DIM]]) -> Vec<f32> {
-        rows.iter()
-            .flat_map(|r| {
-                (0..EE_DIM).map(move |i| ((r[i] - self.ee_mean[i]) / self.ee_std[i]) as f32)
-            })
-            .collect()
-    }
-
     /// Body rows back from standardized values.
     pub fn unbody(&self, v: &[f32]) -> Vec<[f64; BODY_DIM]> {
         v.chunks(BODY_DIM)

@@ -318,6 +318,15 @@ pub fn seeded_init(
 mod tests {
     use super::*;
 
+    fn abs_sum(t: &Tensor) -> f32 {
+        t.abs()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
     #[test]
     fn shapes_and_parameter_counts() {
         let cfg = DitConfig::small();
@@ -344,15 +353,7 @@ mod tests {
         assert_eq!(w1.to_vec2::<f32>().unwrap(), w2.to_vec2::<f32>().unwrap());
         assert!(n > 500_000 && n < 2_000_000, "small has {n} parameters");
         // adaLN-Zero: a fresh model outputs zero; perturb the output layer to see the wiring
-        assert_eq!(
-            v.abs()
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap(),
-            0.0
-        );
+        assert_eq!(abs_sum(&v), 0.0);
         for (name, var) in vars.data().lock().unwrap().iter() {
             if name.contains("ada") || name.starts_with("out.") {
                 var.set(&Tensor::randn(0f32, 0.1, var.dims(), &dev).unwrap())
@@ -364,14 +365,7 @@ mod tests {
         let v2 = m
             .forward(&z, &(ee.clone() + 1.0).unwrap(), &mask, &ctx, &tau)
             .unwrap();
-        let d = (v - v2)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = abs_sum(&(v - v2).unwrap());
         assert!(d > 1e-3, "{d}");
         // every parameter receives a gradient (a fused op without backward would silently
         // cut the attention's query and key weights off)
@@ -381,13 +375,7 @@ mod tests {
             let g = grads
                 .get(var.as_tensor())
                 .unwrap_or_else(|| panic!("{name} has no gradient"));
-            let s = g
-                .abs()
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let s = abs_sum(g);
             assert!(s > 0.0, "{name}: zero gradient");
         }
     }
