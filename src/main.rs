@@ -1305,10 +1305,19 @@ fn main() -> Result<()> {
             files.sort();
             let mut falls = vec![0usize; trackers.len()];
             let mut ran = vec![0usize; trackers.len()];
+            let mut us_per_tick = vec![0.0f64; trackers.len()];
             if !json {
                 println!(
-                    "{:<34} {:<8} {:>6} {:>8} {:>8} {:>9} {:>8} {:>8}",
-                    "clip", "tracker", "fell", "at s", "of s", "MPJPE cm", "q RMS", "tau/eff"
+                    "{:<34} {:<8} {:>6} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}",
+                    "clip",
+                    "tracker",
+                    "fell",
+                    "at s",
+                    "of s",
+                    "MPJPE cm",
+                    "q RMS",
+                    "tau/eff",
+                    "us/tick"
                 );
             }
             for f in &files {
@@ -1330,11 +1339,12 @@ fn main() -> Result<()> {
                         episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
                     ran[ti] += 1;
                     falls[ti] += s.fell as usize;
+                    us_per_tick[ti] += s.tracker_us_per_tick;
                     if json {
                         println!("{}", serde_json::json!({"clip": clip.name, "summary": s}));
                     } else {
                         println!(
-                            "{:<34} {:<8} {:>6} {:>8} {:>8.2} {:>9.2} {:>8.3} {:>8.3}",
+                            "{:<34} {:<8} {:>6} {:>8} {:>8.2} {:>9.2} {:>8.3} {:>8.3} {:>8.0}",
                             clip.name.chars().take(34).collect::<String>(),
                             s.tracker,
                             s.fell,
@@ -1344,7 +1354,8 @@ fn main() -> Result<()> {
                             clip.duration().min(opts.seconds),
                             s.mpjpe_root_relative_cm,
                             s.joint_rms_rad,
-                            s.mean_torque_ratio
+                            s.mean_torque_ratio,
+                            s.tracker_us_per_tick
                         );
                     }
                 }
@@ -1357,11 +1368,12 @@ fn main() -> Result<()> {
                 );
                 for (ti, kind) in trackers.iter().enumerate() {
                     println!(
-                        "  {:<8} {}/{} fell ({:.0}%)",
+                        "  {:<8} {}/{} fell ({:.0}%), {:.0} us per control tick",
                         format!("{kind:?}").to_lowercase(),
                         falls[ti],
                         ran[ti],
-                        100.0 * falls[ti] as f64 / ran[ti].max(1) as f64
+                        100.0 * falls[ti] as f64 / ran[ti].max(1) as f64,
+                        us_per_tick[ti] / ran[ti].max(1) as f64
                     );
                 }
             }

@@ -213,3 +213,108 @@ fn root_assist_is_off_by_default_and_reported_when_on() {
         "with the assist the walk plays through: {held:?}"
     );
 }
+
+#[test]
+fn standing_feet_measure_the_weight_under_the_soles() {
+    use wbumi::robot::{g1_frames, standing::standing_configuration};
+    let (model, table) = load_g1().unwrap();
+    let init = standing_configuration(&model, &table);
+    let mut sim = RobotSim::new(&model, &table, &SimConfig::accurate(), &init).unwrap();
+    let mut tracker = PdTracker::new(&model, &table, GravityFeedForward::Stance);
+    use wbumi::control::Tracker;
+    let reference = wbumi::motion::Reference {
+        config: init.clone(),
+        qd: vec![0.0; model.ndof()],
+    };
+    for _ in 0..500 {
+        let m = sim.measure();
+        sim.apply_command(&tracker.command(&reference, &m));
+        sim.step().unwrap();
+    }
+    let m = sim.measure();
+    let weight = model.total_mass() * 9.81;
+    let total: f64 = m.feet.iter().map(|f| f.normal_force_n).sum();
+    assert!(
+        (total - weight).abs() < 0.05 * weight,
+        "{total} N vs {weight} N"
+    );
+    let fk = model.forward_kinematics(&m.config);
+    for (foot, name) in m
+        .feet
+        .iter()
+        .zip([g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE])
+    {
+        assert!(
+            (foot.normal_force_n - 0.5 * weight).abs() < 0.15 * weight,
+            "{name}: {} N",
+            foot.normal_force_n
+        );
+        // the centre of pressure lies on the sole, inside its contact rectangle
+        let sole = fk.poses[model.link_index(name).unwrap()];
+        let local = sole.inverse_transform_point(&nalgebra::Point3::from(foot.cop));
+        assert!(
+            local.x.abs() <= 0.086 && local.y.abs() <= 0.031 && local.z.abs() < 0.01,
+            "{name}: CoP at {local:?} in the sole frame"
+        );
+    }
+}
+
+/// The first clip of `category` among the synthesizer's clips of `seed`.
+fn synth_clip(seed: u64, category: &str) -> wbumi::motion::Motion {
+    let (model, table) = load_g1().unwrap();
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    (0..300)
+        .map(|i| synth.clip(seed, i).unwrap())
+        .find(|m| m.category.as_deref() == Some(category))
+        .unwrap_or_else(|| panic!("a {category} among 300 clips"))
+}
+
+fn replay_with(
+    kind: wbumi::control::TrackerKind,
+    config: &SimConfig,
+    clip: &wbumi::motion::Motion,
+    seconds: f64,
+) -> episode::EpisodeSummary {
+    let (model, table) = load_g1().unwrap();
+    let mut tracker =
+        wbumi::control::make_tracker(kind, &model, &table, GravityFeedForward::Stance, 0.02)
+            .unwrap();
+    let opts = EpisodeOptions {
+        seconds,
+        ..Default::default()
+    };
+    episode::replay(&model, &table, config, tracker.as_mut(), clip, &opts)
+        .unwrap()
+        .0
+}
+
+#[test]
+fn balance_tracker_plays_squats_and_low_picks_in_both_physics_modes() {
+    use wbumi::control::TrackerKind;
+    for category in ["low_reach", "pick_place"] {
+        let clip = synth_clip(3, category);
+        for config in [SimConfig::accurate(), SimConfig::fast()] {
+            let s = replay_with(TrackerKind::Balance, &config, &clip, f64::INFINITY);
+            assert!(
+                !s.fell,
+                "{} ({}, {} physics): fell at {:?}",
+                clip.name, category, config.name, s.fall_time_s
+            );
+            assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+        }
+    }
+}
+
+#[test]
+fn balance_tracker_takes_the_first_step_of_a_walk() {
+    // the first step of a synthesized walk (weight onto one foot, the other lifted and set
+    // down ahead, within 5 s): the balancing tracker's load-distributing feed-forward and
+    // force control carry the robot through it; PD with the minimum-norm stance
+    // feed-forward (an even split whatever the CoM does) tips over at the lift-off
+    use wbumi::control::TrackerKind;
+    let clip = synth_clip(3, "carry_walk");
+    let pd = replay_with(TrackerKind::Pd, &SimConfig::accurate(), &clip, 5.0);
+    let balance = replay_with(TrackerKind::Balance, &SimConfig::accurate(), &clip, 5.0);
+    assert!(pd.fell, "PD {pd:?}");
+    assert!(!balance.fell, "balance fell at {:?}", balance.fall_time_s);
+}

@@ -1,28 +1,38 @@
 //! The balancing tracker: joint PD whose targets come from a whole-body IK stabilizer at the
-//! control rate, plus quasi-static inverse-dynamics feed-forward for the stance contacts.
+//! control rate, with a torque feed-forward that puts the weight where a ZMP controller wants
+//! it, and foot force control from the measured contact forces.
 //!
 //! Each tick:
 //! 1. **Contacts** from the reference: a sole is in stance when its reference height is below
-//!    [`BalanceGains::contact_height_m`].
-//! 2. **Anchoring**: the reference is moved horizontally so that its stance soles sit on the
-//!    measured ones (the robot never stands exactly where the clip's robot stood).
-//! 3. **DCM feedback** (capture point): with `ξ = c + ċ/ω`, `ω = √(g / c_z)`, the commanded
-//!    CoM is `c_ref − k_dcm (ξ − ξ_ref)` (horizontal, clamped): when the robot diverges
-//!    forward the command pulls the CoM back, so the ankles and hips push the ZMP forward.
-//! 4. **Attitude feedback**: the commanded pelvis orientation over-rotates the reference by
+//!    [`BalanceGains::contact_height_m`]; a stance sole is *planted* (held where it touched
+//!    down, flat) once the measured sole is below [`BalanceGains::touchdown_height_m`].
+//! 2. **Anchoring**: the reference is moved (x, y, yaw) so that its stance soles sit on the
+//!    planted ones, each weighted by the load it carried at the last tick, so the anchor
+//!    passes from one foot to the other with the weight.
+//! 3. **DCM feedback on the CoM command**: with `ξ = c + ċ/ω`, `ω = √(g / c_z)`, the IK's CoM
+//!    target is `c_ref − k_dcm (ξ − c_ref)` (horizontal, clamped).
+//! 4. **Desired ZMP**: the linear inverted pendulum's ZMP of the reference,
+//!    `p_ref = c_ref − c̈_ref/ω²` (the CoP that starts and stops the reference's CoM motion),
+//!    plus `k_zmp (ξ − c_ref)`; it is split between the planted soles ([`distribute_zmp`]).
+//! 5. **Foot force difference control** (double support): the planted soles' height targets
+//!    are offset (one pressed, the other lifted) until the measured normal forces split the
+//!    weight as planned in (4).
+//! 6. **Attitude feedback**: the commanded pelvis orientation over-rotates the reference by
 //!    `k_tilt` times the measured roll/pitch error.
-//! 5. **IK**: joint targets that realize (3) and (4) with the stance soles where they are
-//!    measured, swing soles where the reference puts them relative to the pelvis, and the
-//!    upper body on the reference (a stiff posture task).
-//! 6. **Feed-forward**: the quasi-static joint torques with the stance soles carrying the
-//!    weight ([`quasi_static_torques`]) at the commanded configuration.
+//! 7. **IK**: joint targets that realize (3), (5) and (6), swing soles where the anchored
+//!    reference puts them, and the upper body on the reference (a stiff posture task).
+//! 8. **Feed-forward**: the joint torques that make each planted sole carry its share of the
+//!    weight at its centre of pressure ([`loaded_stance_torques`]), at the measured
+//!    configuration.
 //!
-//! What it reads: measured joint positions and velocities, measured base pose and velocity —
-//! what a real G1 provides (joint encoders, IMU and a state estimator). Nothing else.
+//! What it reads: measured joint positions and velocities, measured base pose and velocity
+//! (joint encoders, IMU and a state estimator) and the normal force of each foot's ground
+//! contact ([`super::FootContact`], as foot force sensors give it). Nothing else of the
+//! simulation.
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
-use super::pd::quasi_static_torques;
+use super::pd::{loaded_stance_torques, SoleLoad};
 use super::{JointCommand, MeasuredState, Reference, Tracker};
 use crate::generator::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
@@ -30,7 +40,7 @@ use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
 /// Gains and thresholds of the balancing tracker.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BalanceGains {
-    /// DCM feedback gain (dimensionless).
+    /// DCM feedback gain on the IK's CoM target (dimensionless).
     pub k_dcm: f64,
     /// Largest CoM correction (m).
     pub max_com_shift_m: f64,
@@ -38,21 +48,57 @@ pub struct BalanceGains {
     pub k_tilt: f64,
     /// Largest attitude correction (rad).
     pub max_tilt_rad: f64,
-    /// A reference sole below this height (m) is in stance.
+    /// A reference sole below this height (m) and slower than `contact_speed_m_s` is in
+    /// stance (the paper's contact rule, on the sole; the height is generous because
+    /// retargeted clips often stand on a tilted foot).
     pub contact_height_m: f64,
+    /// See `contact_height_m` (m/s).
+    pub contact_speed_m_s: f64,
+    /// A measured stance sole below this height (m) has touched down and carries weight.
+    pub touchdown_height_m: f64,
     /// IK iterations per control tick.
     pub ik_iterations: usize,
+    /// ZMP feedback gain: the desired ZMP is the reference's plus `k_zmp (ξ − c_ref)`; above
+    /// 1 it pushes the DCM back towards the reference (1 only holds it where it is).
+    pub k_zmp: f64,
+    /// The desired ZMP and every sole's centre of pressure stay this far (m) inside the
+    /// sole's contact rectangle ([`SOLE_HALF_LENGTH_M`] x [`SOLE_HALF_WIDTH_M`]).
+    pub cop_margin_m: f64,
+    /// Time constant (s) of the filter on the reference CoM velocity and acceleration.
+    pub ref_filter_s: f64,
+    /// Foot force difference control gain (m per N·s).
+    pub k_force: f64,
+    /// Time constant (s) with which the sole height offset decays.
+    pub force_decay_s: f64,
+    /// Largest sole height offset (m).
+    pub max_force_dz_m: f64,
+    /// PD gains of a swing leg, as a fraction of the actuator table's.
+    pub swing_gain_scale: f64,
 }
+
+/// Half length (m) of the G1 sole's contact rectangle about the sole frame (x, forward).
+pub const SOLE_HALF_LENGTH_M: f64 = 0.085;
+/// Half width (m) of the G1 sole's contact rectangle about the sole frame (y).
+pub const SOLE_HALF_WIDTH_M: f64 = 0.025;
 
 impl Default for BalanceGains {
     fn default() -> Self {
         Self {
-            k_dcm: 2.0,
+            k_dcm: 0.5,
             max_com_shift_m: 0.05,
             k_tilt: 0.5,
             max_tilt_rad: 0.2,
-            contact_height_m: 0.03,
+            contact_height_m: 0.05,
+            contact_speed_m_s: 0.2,
+            touchdown_height_m: 0.01,
             ik_iterations: 2,
+            k_zmp: 1.3,
+            cop_margin_m: 0.005,
+            ref_filter_s: 0.05,
+            k_force: 1e-3,
+            force_decay_s: 0.5,
+            max_force_dz_m: 0.03,
+            swing_gain_scale: 0.5,
         }
     }
 }
@@ -70,10 +116,45 @@ pub struct BalanceTracker {
     pub gains: BalanceGains,
     control_dt: f64,
     gravity: f64,
-    prev_ref_com: Option<Vector3<f64>>,
     prev_cmd: Option<Vec<f64>>,
     /// Where each stance sole was planted (flat, on the ground) when its contact began.
     planted: [Option<Isometry3<f64>>; 2],
+    /// Height offset (m) between the soles from the force difference control (left lower
+    /// when positive).
+    force_dz: f64,
+    /// The dofs of each leg (pelvis to sole).
+    leg_dofs: [Vec<usize>; 2],
+    /// Reference sole positions at the last tick.
+    prev_sole_ref: Option<[Vector3<f64>; 2]>,
+    /// The reference CoM's filtered velocity and acceleration (reference frame).
+    ref_com: RefComFilter,
+    /// The load share of each sole at the last tick.
+    prev_share: [f64; 2],
+    /// Planar map from the reference's world to the measured one (x, y, yaw).
+    anchor: Isometry3<f64>,
+}
+
+/// The dofs on the chain from the root to `link`, root first.
+fn chain_dofs(model: &RobotModel, link: usize) -> Vec<usize> {
+    let mut dofs = Vec::new();
+    let mut l = link;
+    while let Some(j) = model.links[l].parent_joint {
+        if let Some(d) = model.joints[j].dof {
+            dofs.push(d);
+        }
+        l = model.joints[j].parent_link;
+    }
+    dofs.reverse();
+    dofs
+}
+
+/// The planar part (x, y translation, yaw) of a pose.
+fn planar(p: &Isometry3<f64>) -> Isometry3<f64> {
+    let t = p.translation.vector;
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(t.x, t.y, 0.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, p.rotation.euler_angles().2),
+    )
 }
 
 impl BalanceTracker {
@@ -124,9 +205,17 @@ impl BalanceTracker {
             gains: BalanceGains::default(),
             control_dt,
             gravity: 9.81,
-            prev_ref_com: None,
             prev_cmd: None,
             planted: [None, None],
+            prev_share: [0.5, 0.5],
+            force_dz: 0.0,
+            ref_com: RefComFilter::default(),
+            prev_sole_ref: None,
+            leg_dofs: [
+                chain_dofs(model, find(g1_frames::LEFT_SOLE)),
+                chain_dofs(model, find(g1_frames::RIGHT_SOLE)),
+            ],
+            anchor: Isometry3::identity(),
             model: model.clone(),
         })
     }
@@ -140,6 +229,84 @@ impl BalanceTracker {
             kd: self.kd.clone(),
             tau_ff: vec![0.0; self.kp.len()],
         }
+    }
+}
+
+/// `p` moved into the sole's contact rectangle (shrunk by `margin`), world x/y.
+fn clamp_to_sole(sole: &Isometry3<f64>, p: Vector2<f64>, margin: f64) -> Vector2<f64> {
+    let local =
+        sole.inverse_transform_point(&nalgebra::Point3::new(p.x, p.y, sole.translation.vector.z));
+    let hx = (SOLE_HALF_LENGTH_M - margin).max(0.0);
+    let hy = (SOLE_HALF_WIDTH_M - margin).max(0.0);
+    let w = sole.transform_point(&nalgebra::Point3::new(
+        local.x.clamp(-hx, hx),
+        local.y.clamp(-hy, hy),
+        0.0,
+    ));
+    Vector2::new(w.x, w.y)
+}
+
+/// Splits the weight between the stance soles for a desired ZMP `zmp`: two soles share it
+/// by where `zmp` projects on the segment between them (each sole's centre of pressure
+/// takes the rest of the offset, inside its rectangle); one sole carries all of it with
+/// its centre of pressure at `zmp`, clamped to the sole.
+pub fn distribute_zmp(
+    soles: &[(usize, Isometry3<f64>)],
+    zmp: Vector2<f64>,
+    margin: f64,
+) -> Vec<SoleLoad> {
+    match soles {
+        [(link, pose)] => vec![SoleLoad {
+            link: *link,
+            share: 1.0,
+            cop: clamp_to_sole(pose, zmp, margin),
+        }],
+        [(l0, p0), (l1, p1)] => {
+            let c0 = p0.translation.vector.xy();
+            let c1 = p1.translation.vector.xy();
+            let d = c1 - c0;
+            let s = if d.norm_squared() > 1e-9 {
+                ((zmp - c0).dot(&d) / d.norm_squared()).clamp(0.0, 1.0)
+            } else {
+                0.5
+            };
+            let rest = zmp - (c0 + d * s);
+            vec![
+                SoleLoad {
+                    link: *l0,
+                    share: 1.0 - s,
+                    cop: clamp_to_sole(p0, c0 + rest, margin),
+                },
+                SoleLoad {
+                    link: *l1,
+                    share: s,
+                    cop: clamp_to_sole(p1, c1 + rest, margin),
+                },
+            ]
+        }
+        _ => Vec::new(),
+    }
+}
+
+/// Filtered velocity and acceleration of the reference CoM. Differences of a reference
+/// sampled at the control rate from 30 Hz frames are steps: both are low-passed.
+#[derive(Debug, Clone, Default)]
+struct RefComFilter {
+    prev: Option<Vector3<f64>>,
+    vel: Vector3<f64>,
+    acc: Vector3<f64>,
+}
+
+impl RefComFilter {
+    /// Takes the CoM of this tick (period `dt`, filter time constant `tau`).
+    fn update(&mut self, com: &Vector3<f64>, dt: f64, tau: f64) {
+        let raw_vel = self.prev.map_or(Vector3::zeros(), |p| (com - p) / dt);
+        self.prev = Some(*com);
+        let alpha = dt / (tau + dt);
+        let prev_vel = self.vel;
+        self.vel += (raw_vel - self.vel) * alpha;
+        let raw_acc = (self.vel - prev_vel) / dt;
+        self.acc += (raw_acc - self.acc) * alpha;
     }
 }
 
@@ -161,26 +328,58 @@ impl Tracker for BalanceTracker {
         let g = self.gains.clone();
         let fk_ref = model.forward_kinematics(&reference.config);
         let fk_meas = model.forward_kinematics(&measured.config);
+        // stance in the reference; a stance sole carries weight once it touches the ground
+        let sole_ref = [0, 1].map(|s| fk_ref.poses[self.soles[s]].translation.vector);
+        let sole_speed = [0, 1].map(|s| {
+            self.prev_sole_ref
+                .map_or(0.0, |p| (sole_ref[s] - p[s]).norm() / self.control_dt)
+        });
+        self.prev_sole_ref = Some(sole_ref);
         let stance: Vec<usize> = (0..2)
-            .filter(|&s| fk_ref.poses[self.soles[s]].translation.vector.z < g.contact_height_m)
+            .filter(|&s| sole_ref[s].z < g.contact_height_m && sole_speed[s] < g.contact_speed_m_s)
             .collect();
         let com_ref_raw = model.center_of_mass(&fk_ref);
-        let com_ref_vel = self
-            .prev_ref_com
-            .map_or(Vector3::zeros(), |p| (com_ref_raw - p) / self.control_dt);
-        self.prev_ref_com = Some(com_ref_raw);
+        self.ref_com
+            .update(&com_ref_raw, self.control_dt, g.ref_filter_s);
         if stance.is_empty() {
+            self.planted = [None, None];
             return self.fallback(reference);
         }
-        // anchor the reference on the measured stance soles (horizontal offset)
-        let mut offset = Vector2::zeros();
-        for &s in &stance {
-            offset += (fk_meas.poses[self.soles[s]].translation.vector
-                - fk_ref.poses[self.soles[s]].translation.vector)
-                .xy();
+        for s in 0..2 {
+            let touching = fk_meas.poses[self.soles[s]].translation.vector.z < g.touchdown_height_m;
+            if !stance.contains(&s) {
+                self.planted[s] = None;
+            } else if touching && self.planted[s].is_none() {
+                // where the sole touched down, flat on the ground: later commands hold it
+                // there (commanding the measured pose instead would follow any slip or tilt
+                // and remove the restoring torque)
+                self.planted[s] = Some(planar(&fk_meas.poses[self.soles[s]]));
+            }
         }
-        offset /= stance.len() as f64;
-        // DCM feedback
+        // the reference is anchored on the planted soles (planar: x, y, yaw), each weighted
+        // by the load it carried at the last tick, so the anchor moves as the weight does
+        let mut wsum = 0.0;
+        let (mut t, mut sy, mut cy) = (Vector2::zeros(), 0.0, 0.0);
+        for s in 0..2 {
+            if let Some(p) = self.planted[s] {
+                let a = planar(&(p * fk_ref.poses[self.soles[s]].inverse()));
+                let w = self.prev_share[s].max(1e-3);
+                t += a.translation.vector.xy() * w;
+                let yaw = a.rotation.euler_angles().2;
+                sy += yaw.sin() * w;
+                cy += yaw.cos() * w;
+                wsum += w;
+            }
+        }
+        if wsum > 0.0 {
+            t /= wsum;
+            self.anchor = Isometry3::from_parts(
+                nalgebra::Translation3::new(t.x, t.y, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, sy.atan2(cy)),
+            );
+        }
+        let anchor = self.anchor;
+        // divergent component of motion of the measured state
         let jc = model.com_jacobian(&fk_meas);
         let mut v = Vec::with_capacity(model.nv());
         v.extend_from_slice(measured.base_lin_vel.as_slice());
@@ -190,44 +389,59 @@ impl Tracker for BalanceTracker {
         let com_vel = &jc * nalgebra::DVector::from_vec(v);
         let omega = (self.gravity / com.z.max(0.3)).sqrt();
         let xi = com.xy() + com_vel.fixed_rows::<2>(0) / omega;
-        let com_ref = com_ref_raw.xy() + offset;
-        let xi_ref = com_ref + com_ref_vel.xy() / omega;
+        let com_ref = (anchor * nalgebra::Point3::from(com_ref_raw)).coords.xy();
+        // the reference DCM is the reference CoM: its velocity term would make the command
+        // lead the reference, which the unloaded sole of a weight transfer pays for
+        let xi_ref = com_ref;
+        // (1) kinematic CoM command: the reference CoM pulled against the divergence
         let mut shift = -(xi - xi_ref) * g.k_dcm;
         if shift.norm() > g.max_com_shift_m {
             shift *= g.max_com_shift_m / shift.norm();
         }
         let com_cmd = com_ref + shift;
-        // attitude feedback (roll and pitch only)
-        let r_ref = fk_ref.poses[self.pelvis].rotation;
+        // (2) desired ZMP: the linear-inverted-pendulum ZMP of the reference,
+        // p = c - c''/omega^2 (the CoP that accelerates and stops the CoM as the reference
+        // does), plus the DCM feedback p += k_zmp (xi - xi_ref)
+        let zmp_ref = com_ref - (anchor.rotation * self.ref_com.acc).xy() / (omega * omega);
+        let zmp = zmp_ref + (xi - xi_ref) * g.k_zmp;
+        let loaded: Vec<usize> = (0..2).filter(|&s| self.planted[s].is_some()).collect();
+        let stance_poses: Vec<(usize, Isometry3<f64>)> = loaded
+            .iter()
+            .map(|&s| (self.soles[s], fk_meas.poses[self.soles[s]]))
+            .collect();
+        let loads = distribute_zmp(&stance_poses, zmp, g.cop_margin_m);
+        // (3) foot force difference control: in double support the soles' heights are offset
+        // (one pressed down, the other lifted) until the measured normal forces split the
+        // weight as planned; the offset decays away otherwise
+        // (only with force readings: a robot without them, or a tick without contact,
+        // gets none)
+        let weight = model.total_mass() * self.gravity;
+        let felt = measured.feet[0].normal_force_n + measured.feet[1].normal_force_n;
+        if loaded.len() == 2 && felt > 0.2 * weight {
+            let df_planned = (loads[0].share - loads[1].share) * weight;
+            let df = measured.feet[0].normal_force_n - measured.feet[1].normal_force_n;
+            self.force_dz += self.control_dt * g.k_force * (df_planned - df);
+        }
+        self.force_dz -= self.control_dt * self.force_dz / g.force_decay_s;
+        self.force_dz = self.force_dz.clamp(-g.max_force_dz_m, g.max_force_dz_m);
+        let dz = [-0.5 * self.force_dz, 0.5 * self.force_dz];
+        self.prev_share = [0.0; 2];
+        for (k, &s) in loaded.iter().enumerate() {
+            self.prev_share[s] = loads[k].share;
+        }
+        // (4) attitude feedback (roll and pitch only)
+        let r_ref = anchor.rotation * fk_ref.poses[self.pelvis].rotation;
         let r_meas = fk_meas.poses[self.pelvis].rotation;
         let mut e = rollpitch((r_ref * r_meas.inverse()).scaled_axis(), &Vector3::z()) * g.k_tilt;
         if e.norm() > g.max_tilt_rad {
             e *= g.max_tilt_rad / e.norm();
         }
         let r_cmd = UnitQuaternion::from_scaled_axis(e) * r_ref;
-        // soles: stance where measured, swing where the reference puts them w.r.t. the pelvis
-        let pelvis_map: Isometry3<f64> =
-            fk_meas.poses[self.pelvis] * fk_ref.poses[self.pelvis].inverse();
-        for s in 0..2 {
-            if stance.contains(&s) {
-                if self.planted[s].is_none() {
-                    // where the sole touched down, flat on the ground: later commands hold
-                    // it there (commanding the measured pose instead would follow any slip
-                    // or tilt and remove the restoring torque)
-                    let p = fk_meas.poses[self.soles[s]];
-                    let t = p.translation.vector;
-                    self.planted[s] = Some(Isometry3::from_parts(
-                        nalgebra::Translation3::new(t.x, t.y, 0.0),
-                        UnitQuaternion::from_euler_angles(0.0, 0.0, p.rotation.euler_angles().2),
-                    ));
-                }
-            } else {
-                self.planted[s] = None;
-            }
-        }
+        // (5) IK: planted soles held (offset by the force control), the others where the
+        // anchored reference puts them
         let soles = [0, 1].map(|s| match self.planted[s] {
-            Some(p) => SoleTarget::Stance(p),
-            None => SoleTarget::Swing(pelvis_map * fk_ref.poses[self.soles[s]]),
+            Some(p) => SoleTarget::Stance(nalgebra::Translation3::new(0.0, 0.0, dz[s]) * p),
+            None => SoleTarget::Swing(anchor * fk_ref.poses[self.soles[s]]),
         });
         let targets = IkTargets {
             hands: [None, None],
@@ -245,26 +459,38 @@ impl Tracker for BalanceTracker {
                 .clone()
                 .unwrap_or_else(|| measured.config.q.clone()),
         };
-        let solved = self
+        let q_cmd = match self
             .ik
-            .solve_frame(&start, self.control_dt, &targets, g.ik_iterations);
-        let q_cmd = match solved {
+            .solve_frame(&start, self.control_dt, &targets, g.ik_iterations)
+        {
             Ok(c) if c.q.iter().all(|x| x.is_finite()) => c.q,
             _ => return self.fallback(reference),
         };
-        let contacts: Vec<usize> = stance.iter().map(|&s| self.soles[s]).collect();
-        let cmd_cfg = Configuration {
-            base: measured.config.base,
-            q: q_cmd.clone(),
-        };
-        let tau_ff = quasi_static_torques(model, &cmd_cfg, &contacts, self.gravity)
-            .unwrap_or_else(|| vec![0.0; q_cmd.len()]);
+        // (6) feed-forward: the joint torques that make the soles carry their loads at
+        // their centres of pressure, at the measured configuration
+        let tau_ff: Vec<f64> = loaded_stance_torques(model, &measured.config, &loads, self.gravity)
+            .iter()
+            .zip(&self.effort)
+            .map(|(t, e)| t.clamp(-e, *e))
+            .collect();
         self.prev_cmd = Some(q_cmd.clone());
+        // a swing leg is made compliant: its joint targets come from the IK's pelvis, which
+        // the robot has not reached yet, and a stiff leg lands hard and off target
+        let mut kp = self.kp.clone();
+        let mut kd = self.kd.clone();
+        for s in 0..2 {
+            if self.planted[s].is_none() {
+                for &d in &self.leg_dofs[s] {
+                    kp[d] *= g.swing_gain_scale;
+                    kd[d] *= g.swing_gain_scale;
+                }
+            }
+        }
         JointCommand {
             q: q_cmd,
             qd: reference.qd.clone(),
-            kp: self.kp.clone(),
-            kd: self.kd.clone(),
+            kp,
+            kd,
             tau_ff,
         }
     }
@@ -296,6 +522,7 @@ mod tests {
                 base_lin_vel: Vector3::zeros(),
                 base_ang_vel: Vector3::zeros(),
                 qd: vec![0.0; model.ndof()],
+                feet: Default::default(),
             };
             let c = tr.command(&r, &m);
             for (a, b) in c.q.iter().zip(&cfg.q) {
@@ -305,6 +532,90 @@ mod tests {
                 );
             }
             assert!(c.tau_ff.iter().zip(tr.effort()).all(|(t, e)| t.abs() <= *e));
+        }
+    }
+
+    fn sole_pose(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            nalgebra::Translation3::new(x, y, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
+    }
+
+    #[test]
+    fn the_zmp_is_split_by_where_it_lies_between_the_soles() {
+        let soles = [
+            (1, sole_pose(0.0, 0.1, 0.0)),
+            (2, sole_pose(0.0, -0.1, 0.0)),
+        ];
+        // a quarter of the way from the left sole: 3/4 of the weight on it
+        let loads = distribute_zmp(&soles, Vector2::new(0.01, 0.05), 0.005);
+        assert_eq!(loads.len(), 2);
+        assert!((loads[0].share - 0.75).abs() < 1e-12 && (loads[1].share - 0.25).abs() < 1e-12);
+        // the part of the ZMP off the segment goes into both centres of pressure
+        assert!((loads[0].cop - Vector2::new(0.01, 0.1)).norm() < 1e-12);
+        assert!((loads[1].cop - Vector2::new(0.01, -0.1)).norm() < 1e-12);
+        // beyond a sole: all of the weight on it, its centre of pressure clamped to the sole
+        let loads = distribute_zmp(&soles, Vector2::new(0.3, 0.2), 0.005);
+        assert_eq!(loads[0].share, 1.0);
+        assert!((loads[0].cop.x - (SOLE_HALF_LENGTH_M - 0.005)).abs() < 1e-12);
+        assert!((loads[0].cop.y - (0.1 + SOLE_HALF_WIDTH_M - 0.005)).abs() < 1e-12);
+        // one sole, turned 90 degrees: the clamp follows the sole's axes
+        let one = [(1, sole_pose(0.5, 0.0, std::f64::consts::FRAC_PI_2))];
+        let loads = distribute_zmp(&one, Vector2::new(0.6, 0.2), 0.0);
+        assert_eq!(loads[0].share, 1.0);
+        assert!((loads[0].cop - Vector2::new(0.5 + SOLE_HALF_WIDTH_M, 0.085)).norm() < 1e-9);
+        assert!(distribute_zmp(&[], Vector2::zeros(), 0.0).is_empty());
+    }
+
+    #[test]
+    fn prescribed_sole_loads_put_the_weight_on_the_loaded_leg() {
+        use crate::control::pd::{loaded_stance_torques, quasi_static_torques, SoleLoad};
+        let (model, table) = load_g1().unwrap();
+        let cfg = standing_configuration(&model, &table);
+        let fk = model.forward_kinematics(&cfg);
+        let com = model.center_of_mass(&fk).xy();
+        let [l, r] =
+            [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|n| model.link_index(n).unwrap());
+        let knee = |side: &str| model.dof_index(&format!("{side}_knee_joint")).unwrap();
+        // everything on the left sole, at the CoM's ground projection
+        let tau = loaded_stance_torques(
+            &model,
+            &cfg,
+            &[SoleLoad {
+                link: l,
+                share: 1.0,
+                cop: com,
+            }],
+            9.81,
+        );
+        let t_left = tau[knee("left")].abs();
+        let t_right = tau[knee("right")].abs();
+        assert!(
+            t_left > 10.0 && t_right < 2.0,
+            "loaded knee {t_left} N m, unloaded knee {t_right} N m"
+        );
+        // split evenly with the centres of pressure under the soles' line through the CoM:
+        // the two legs carry mirror torques, as the minimum-norm split of the stance
+        // feed-forward gives for this symmetric pose
+        let half = |link: usize| {
+            let p = fk.poses[link].translation.vector.xy();
+            SoleLoad {
+                link,
+                share: 0.5,
+                cop: Vector2::new(com.x, p.y),
+            }
+        };
+        let even = loaded_stance_torques(&model, &cfg, &[half(l), half(r)], 9.81);
+        let qs = quasi_static_torques(&model, &cfg, &[l, r], 9.81).unwrap();
+        for side in ["left", "right"] {
+            let k = knee(side);
+            assert!(
+                (even[k] - qs[k]).abs() < 0.05 * qs[k].abs() + 0.2,
+                "{side} knee: loaded {} vs minimum-norm {}",
+                even[k],
+                qs[k]
+            );
         }
     }
 }

@@ -25,6 +25,18 @@ pub struct MeasuredState {
     pub base_ang_vel: Vector3<f64>,
     /// Joint velocities (rad/s).
     pub qd: Vec<f64>,
+    /// Ground contact of each foot (left, right), as foot force sensors measure it: zero
+    /// where the simulation has no G1 sole frames.
+    pub feet: [FootContact; 2],
+}
+
+/// The measured ground contact of one foot: total normal force and centre of pressure.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FootContact {
+    /// Total normal force (N); 0 when the foot is off the ground.
+    pub normal_force_n: f64,
+    /// Centre of pressure, world frame (m); meaningless when the force is 0.
+    pub cop: Vector3<f64>,
 }
 
 /// Per-joint motor commands for the inner (physics-rate) PD loop:

@@ -185,3 +185,49 @@ pub fn quasi_static_torques(
     let tau = g.rows(6, nv - 6) - jt.rows(6, nv - 6) * f;
     Some(tau.iter().copied().collect())
 }
+
+/// One stance sole's part of the body weight, for [`loaded_stance_torques`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SoleLoad {
+    /// The sole frame (link index).
+    pub link: usize,
+    /// Fraction of the body weight this sole carries (0..=1).
+    pub share: f64,
+    /// Where its centre of pressure is, world x/y (m).
+    pub cop: nalgebra::Vector2<f64>,
+}
+
+/// Quasi-static inverse dynamics with *prescribed* sole loads: each stance sole pushes up
+/// with `share · m g` at its centre of pressure (no horizontal force, no yaw moment), and
+/// the joint torques are `tau = g_j - J_cj^T f`. Unlike [`quasi_static_torques`], whose
+/// minimum-norm wrenches split the weight evenly whatever the CoM does, this puts the weight
+/// where the balance controller wants the ZMP: a leg about to lift carries nothing, and the
+/// ankle torques place each sole's centre of pressure.
+pub fn loaded_stance_torques(
+    model: &RobotModel,
+    config: &crate::robot::Configuration,
+    loads: &[SoleLoad],
+    gravity: f64,
+) -> Vec<f64> {
+    let fk = model.forward_kinematics(config);
+    let jc = model.com_jacobian(&fk);
+    let m = model.total_mass();
+    let nv = model.nv();
+    let mut tau: Vec<f64> = (6..nv).map(|i| m * gravity * jc[(2, i)]).collect();
+    for load in loads {
+        let j = model.frame_jacobian(&fk, load.link);
+        let p = fk.poses[load.link].translation.vector;
+        let force = nalgebra::Vector3::new(0.0, 0.0, load.share * m * gravity);
+        let arm = nalgebra::Vector3::new(load.cop.x - p.x, load.cop.y - p.y, 0.0);
+        let moment = arm.cross(&force);
+        for (k, t) in tau.iter_mut().enumerate() {
+            let col = 6 + k;
+            let mut gen = 0.0;
+            for r in 0..3 {
+                gen += j[(r, col)] * force[r] + j[(3 + r, col)] * moment[r];
+            }
+            *t -= gen;
+        }
+    }
+    tau
+}

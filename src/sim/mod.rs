@@ -236,6 +236,8 @@ pub struct RobotSim {
     steps: u64,
     /// Scene objects and what the hands hold.
     scene: scene::SceneState,
+    /// The body carrying each sole frame (left, right), for foot contact forces.
+    foot_bodies: Option<[RigidBodyHandle; 2]>,
 }
 
 impl RobotSim {
@@ -474,7 +476,19 @@ impl RobotSim {
             time: 0.0,
             steps: 0,
             scene: scene::SceneState::default(),
+            foot_bodies: None,
         };
+        let sole_body = |name: &str| {
+            model
+                .link_index(name)
+                .map(|l| sim.bodies[sim.link_body[l].0].handle)
+        };
+        if let (Some(l), Some(r)) = (
+            sole_body(crate::robot::g1_frames::LEFT_SOLE),
+            sole_body(crate::robot::g1_frames::RIGHT_SOLE),
+        ) {
+            sim.foot_bodies = Some([l, r]);
+        }
         if let Some(h) = sim.dof_handles.first().copied() {
             let (mb, _) = sim.world.multibody_joints.get_mut(h).expect("inserted");
             mb.set_self_contacts_enabled(config.self_collision);
@@ -655,7 +669,50 @@ impl RobotSim {
             base_lin_vel: lin,
             base_ang_vel: ang,
             qd,
+            feet: self.foot_contacts(),
         }
+    }
+
+    /// Normal force and centre of pressure of each foot's ground contacts in the last step
+    /// (what foot force sensors would measure).
+    pub fn foot_contacts(&self) -> [crate::control::FootContact; 2] {
+        let mut feet = [crate::control::FootContact::default(); 2];
+        let Some(handles) = self.foot_bodies else {
+            return feet;
+        };
+        let mut moment = [Vector3::zeros(); 2];
+        for pair in self.world.narrow_phase.contact_pairs_with(self.ground) {
+            let ground_first = pair.collider1 == self.ground;
+            let other = if ground_first {
+                pair.collider2
+            } else {
+                pair.collider1
+            };
+            let Some(co) = self.world.colliders.get(other) else {
+                continue;
+            };
+            let Some(foot) = handles.iter().position(|h| Some(*h) == co.parent()) else {
+                continue;
+            };
+            let pose = co.position();
+            for m in pair.manifolds() {
+                for p in &m.points {
+                    if p.data.impulse <= 0.0 {
+                        continue;
+                    }
+                    let local = if ground_first { p.local_p2 } else { p.local_p1 };
+                    let f = p.data.impulse as f64 / self.config.dt;
+                    feet[foot].normal_force_n += f;
+                    moment[foot] += from_vec(pose.transform_point(local)) * f;
+                }
+            }
+        }
+        for (foot, m) in feet.iter_mut().zip(moment) {
+            if foot.normal_force_n > 0.0 {
+                foot.cop = m / foot.normal_force_n;
+            }
+        }
+        feet
     }
 
     /// Index of dof `d`'s coordinate in its multibody joint's 6-vector (3 = AngX, 0 = LinX).
