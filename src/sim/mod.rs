@@ -681,6 +681,27 @@ impl RobotSim {
             return feet;
         };
         let mut moment = [Vector3::zeros(); 2];
+        self.for_each_ground_contact(|body, position, force| {
+            if let Some(foot) = handles.iter().position(|h| Some(*h) == body) {
+                feet[foot].normal_force_n += force;
+                moment[foot] += position * force;
+            }
+        });
+        for (foot, m) in feet.iter_mut().zip(moment) {
+            if foot.normal_force_n > 0.0 {
+                foot.cop = m / foot.normal_force_n;
+            }
+        }
+        feet
+    }
+
+    /// Calls `visit(body, world position, normal force N)` for every robot-ground contact
+    /// point of the last step that pushed (the contact impulse over the step), `body` being
+    /// the rapier body of the robot collider.
+    fn for_each_ground_contact(
+        &self,
+        mut visit: impl FnMut(Option<RigidBodyHandle>, Vector3<f64>, f64),
+    ) {
         for pair in self.world.narrow_phase.contact_pairs_with(self.ground) {
             let ground_first = pair.collider1 == self.ground;
             let other = if ground_first {
@@ -691,9 +712,6 @@ impl RobotSim {
             let Some(co) = self.world.colliders.get(other) else {
                 continue;
             };
-            let Some(foot) = handles.iter().position(|h| Some(*h) == co.parent()) else {
-                continue;
-            };
             let pose = co.position();
             for m in pair.manifolds() {
                 for p in &m.points {
@@ -701,18 +719,14 @@ impl RobotSim {
                         continue;
                     }
                     let local = if ground_first { p.local_p2 } else { p.local_p1 };
-                    let f = p.data.impulse as f64 / self.config.dt;
-                    feet[foot].normal_force_n += f;
-                    moment[foot] += from_vec(pose.transform_point(local)) * f;
+                    visit(
+                        co.parent(),
+                        from_vec(pose.transform_point(local)),
+                        p.data.impulse as f64 / self.config.dt,
+                    );
                 }
             }
         }
-        for (foot, m) in feet.iter_mut().zip(moment) {
-            if foot.normal_force_n > 0.0 {
-                foot.cop = m / foot.normal_force_n;
-            }
-        }
-        feet
     }
 
     /// Index of dof `d`'s coordinate in its multibody joint's 6-vector (3 = AngX, 0 = LinX).
@@ -744,30 +758,12 @@ impl RobotSim {
     /// the contact impulse over the step).
     pub fn ground_contacts(&self) -> Vec<ContactPoint> {
         let mut out = Vec::new();
-        for pair in self.world.narrow_phase.contact_pairs_with(self.ground) {
-            let ground_first = pair.collider1 == self.ground;
-            let other = if ground_first {
-                pair.collider2
-            } else {
-                pair.collider1
-            };
-            let Some(co) = self.world.colliders.get(other) else {
-                continue;
-            };
-            let pose = co.position();
-            for m in pair.manifolds() {
-                for p in &m.points {
-                    if p.data.impulse <= 0.0 {
-                        continue;
-                    }
-                    let local = if ground_first { p.local_p2 } else { p.local_p1 };
-                    out.push(ContactPoint {
-                        position: from_vec(pose.transform_point(local)),
-                        normal_force_n: p.data.impulse as f64 / self.config.dt,
-                    });
-                }
-            }
-        }
+        self.for_each_ground_contact(|_, position, normal_force_n| {
+            out.push(ContactPoint {
+                position,
+                normal_force_n,
+            })
+        });
         out
     }
 
