@@ -318,3 +318,41 @@ fn balance_tracker_takes_the_first_step_of_a_walk() {
     assert!(pd.fell, "PD {pd:?}");
     assert!(!balance.fell, "balance fell at {:?}", balance.fall_time_s);
 }
+
+#[test]
+fn a_com_lead_limit_lets_a_synthesized_turn_play_through() {
+    // the balance tracker's optional limit on how far the IK's CoM target may lead the
+    // measured CoM: off by default (it costs dynamic clips); with it this 16 s turn in place
+    // plays through, where the default gains fall at 7.7 s
+    use wbumi::control::BalanceTracker;
+    let (model, table) = load_g1().unwrap();
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    let clip = synth.clip(3, 26).unwrap();
+    assert_eq!(clip.category.as_deref(), Some("carry_turn"));
+    let run = |lead: Option<f64>| {
+        let mut tracker = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        tracker.gains.max_com_lead_m = lead;
+        let opts = EpisodeOptions {
+            seconds: f64::INFINITY,
+            ..Default::default()
+        };
+        episode::replay(
+            &model,
+            &table,
+            &SimConfig::accurate(),
+            &mut tracker,
+            &clip,
+            &opts,
+        )
+        .unwrap()
+        .0
+    };
+    let default = run(None);
+    let limited = run(Some(0.035));
+    assert!(default.fell, "default gains: {default:?}");
+    assert!(
+        !limited.fell && limited.max_torque_ratio <= 1.0 + 1e-12,
+        "with the lead limit: fell at {:?}",
+        limited.fall_time_s
+    );
+}

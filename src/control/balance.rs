@@ -10,7 +10,8 @@
 //!    planted ones, each weighted by the load it carried at the last tick, so the anchor
 //!    passes from one foot to the other with the weight.
 //! 3. **DCM feedback on the CoM command**: with `ξ = c + ċ/ω`, `ω = √(g / c_z)`, the IK's CoM
-//!    target is `c_ref − k_dcm (ξ − c_ref)` (horizontal, clamped).
+//!    target is `c_ref − k_dcm (ξ − c_ref)` (horizontal, clamped), optionally kept within
+//!    [`BalanceGains::max_com_lead_m`] of the measured CoM.
 //! 4. **Desired ZMP**: the linear inverted pendulum's ZMP of the reference,
 //!    `p_ref = c_ref − c̈_ref/ω²` (the CoP that starts and stops the reference's CoM motion),
 //!    plus `k_zmp (ξ − c_ref)`; it is split between the planted soles ([`distribute_zmp`]).
@@ -44,6 +45,12 @@ pub struct BalanceGains {
     pub k_dcm: f64,
     /// Largest CoM correction (m).
     pub max_com_shift_m: f64,
+    /// If set, the IK's CoM target stays within this distance (m) of the measured CoM.
+    /// Off by default: 0.035 lets synthesized walks play 53 % of their time instead of 36 %
+    /// (3 of 17 through), but dynamic clips fall sooner and closed-loop tracking lags (see
+    /// the tracker issue's notes).
+    #[serde(default)]
+    pub max_com_lead_m: Option<f64>,
     /// Pelvis attitude feedback gain (dimensionless).
     pub k_tilt: f64,
     /// Largest attitude correction (rad).
@@ -86,6 +93,7 @@ impl Default for BalanceGains {
         Self {
             k_dcm: 0.5,
             max_com_shift_m: 0.05,
+            max_com_lead_m: None,
             k_tilt: 0.5,
             max_tilt_rad: 0.2,
             contact_height_m: 0.05,
@@ -398,7 +406,16 @@ impl Tracker for BalanceTracker {
         if shift.norm() > g.max_com_shift_m {
             shift *= g.max_com_shift_m / shift.norm();
         }
-        let com_cmd = com_ref + shift;
+        let mut com_cmd = com_ref + shift;
+        // ... optionally never far ahead of the measured CoM: the IK realizes the target by
+        // moving its pelvis, and a pelvis far ahead of the real one makes the legs' targets
+        // kick an unloaded sole off its spot and put a swing sole down off target
+        if let Some(max_lead) = g.max_com_lead_m {
+            let lead = com_cmd - com.xy();
+            if lead.norm() > max_lead {
+                com_cmd = com.xy() + lead * (max_lead / lead.norm());
+            }
+        }
         // (2) desired ZMP: the linear-inverted-pendulum ZMP of the reference,
         // p = c - c''/omega^2 (the CoP that accelerates and stops the CoM as the reference
         // does), plus the DCM feedback p += k_zmp (xi - xi_ref)
