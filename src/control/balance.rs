@@ -485,7 +485,7 @@ impl Tracker for BalanceTracker {
         };
         // (6) feed-forward: the joint torques that make the soles carry their loads at
         // their centres of pressure, at the measured configuration
-        let tau_ff: Vec<f64> = loaded_stance_torques(model, &measured.config, &loads, self.gravity)
+        let tau_ff: Vec<f64> = loaded_stance_torques(model, &fk_meas, &jc, &loads, self.gravity)
             .iter()
             .zip(&self.effort)
             .map(|(t, e)| t.clamp(-e, *e))
@@ -596,9 +596,11 @@ mod tests {
             [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|n| model.link_index(n).unwrap());
         let knee = |side: &str| model.dof_index(&format!("{side}_knee_joint")).unwrap();
         // everything on the left sole, at the CoM's ground projection
+        let jc = model.com_jacobian(&fk);
         let tau = loaded_stance_torques(
             &model,
-            &cfg,
+            &fk,
+            &jc,
             &[SoleLoad {
                 link: l,
                 share: 1.0,
@@ -623,7 +625,7 @@ mod tests {
                 cop: Vector2::new(com.x, p.y),
             }
         };
-        let even = loaded_stance_torques(&model, &cfg, &[half(l), half(r)], 9.81);
+        let even = loaded_stance_torques(&model, &fk, &jc, &[half(l), half(r)], 9.81);
         let qs = quasi_static_torques(&model, &cfg, &[l, r], 9.81).unwrap();
         for side in ["left", "right"] {
             let k = knee(side);

@@ -203,19 +203,22 @@ pub struct SoleLoad {
 /// minimum-norm wrenches split the weight evenly whatever the CoM does, this puts the weight
 /// where the balance controller wants the ZMP: a leg about to lift carries nothing, and the
 /// ankle torques place each sole's centre of pressure.
+///
+/// `fk` and `com_jacobian` are the configuration's link poses and CoM Jacobian
+/// ([`RobotModel::com_jacobian`]), which the caller has already computed.
 pub fn loaded_stance_torques(
     model: &RobotModel,
-    config: &crate::robot::Configuration,
+    fk: &crate::robot::LinkPoses,
+    com_jacobian: &nalgebra::Matrix3xX<f64>,
     loads: &[SoleLoad],
     gravity: f64,
 ) -> Vec<f64> {
-    let fk = model.forward_kinematics(config);
-    let jc = model.com_jacobian(&fk);
+    let jc = com_jacobian;
     let m = model.total_mass();
     let nv = model.nv();
     let mut tau: Vec<f64> = (6..nv).map(|i| m * gravity * jc[(2, i)]).collect();
     for load in loads {
-        let j = model.frame_jacobian(&fk, load.link);
+        let j = model.frame_jacobian(fk, load.link);
         let p = fk.poses[load.link].translation.vector;
         let force = nalgebra::Vector3::new(0.0, 0.0, load.share * m * gravity);
         let arm = nalgebra::Vector3::new(load.cop.x - p.x, load.cop.y - p.y, 0.0);
