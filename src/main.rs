@@ -239,6 +239,9 @@ enum Cmd {
         /// Calls per configuration.
         #[arg(long, default_value_t = 10)]
         calls: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Training: `wbumi train generator` trains the WB-UMI flow-matching DiT.
     Train {
@@ -1195,29 +1198,14 @@ fn main() -> Result<()> {
                 print!("{table}");
             }
         }
-        Cmd::BenchGenerator { calls } => {
-            use wbumi::generator::wbumi::{model::DitConfig, WbumiGenerator};
-            use wbumi::generator::{
-                EeFrame, Generator, GeneratorInput, HISTORY, LOOK_AHEAD, PRIMITIVE,
-            };
+        Cmd::BenchGenerator { calls, json } => {
+            use wbumi::bench::generator::{generator_latency, matmul_gflops};
+            use wbumi::generator::wbumi::model::DitConfig;
             let (model, table) = load_default()?;
             let stand = wbumi::robot::standing::standing_configuration(&model, &table);
-            let fk = model.forward_kinematics(&stand);
-            let lh = model
-                .link_index(wbumi::robot::g1_frames::LEFT_HAND)
-                .context("hand")?;
-            let rh = model
-                .link_index(wbumi::robot::g1_frames::RIGHT_HAND)
-                .context("hand")?;
-            let history = vec![stand.clone(); HISTORY];
-            let ee = vec![
-                EeFrame {
-                    left: fk.poses[lh],
-                    right: fk.poses[rh]
-                };
-                HISTORY + 2 * PRIMITIVE + LOOK_AHEAD
-            ];
             let shipped = wbumi::generator::wbumi::default_checkpoint_dir();
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let mut rows = Vec::new();
             for cfg in [DitConfig::small(), DitConfig::paper()] {
                 // the paper config is timed with fresh weights (latency does not depend on them)
                 let tmp = std::env::temp_dir().join(format!(
@@ -1231,26 +1219,37 @@ fn main() -> Result<()> {
                     wbumi::generator::wbumi::train::write_untrained(&cfg, &tmp)?;
                     tmp.clone()
                 };
-                let mut g = WbumiGenerator::load(&dir, &model, true)?;
-                let params = g.checkpoint().parameters;
-                let input = GeneratorInput {
-                    history: &history,
-                    ee_targets: &ee,
-                    support: None,
-                    time_s: 0.0,
-                    seed: 0,
-                };
-                g.generate(&input)?; // warm-up
-                let mut ms: Vec<f64> = (0..calls)
-                    .map(|_| g.generate(&input).map(|o| o.wall_s * 1e3))
-                    .collect::<Result<_, _>>()?;
-                ms.sort_by(|a, b| a.total_cmp(b));
-                println!(
-                    "{:5}: {} blocks, width {}, {} heads, {:.2} M parameters: replan (2 primitives x 8 Euler steps) median {:.1} ms, min {:.1} ms over {calls} calls ({} threads; paper: 104 ms on an RTX 4090)",
-                    cfg.name, cfg.depth, cfg.width, cfg.heads, params as f64 / 1e6, ms[ms.len() / 2], ms[0],
-                    std::thread::available_parallelism().map_or(1, |n| n.get())
-                );
+                let row = generator_latency(&model, &stand, &dir, calls);
                 std::fs::remove_dir_all(&tmp).ok();
+                let row = row?;
+                if !json {
+                    println!(
+                        "{:5}: {} blocks, width {}, {} heads, {:.2} M parameters: replan (2 primitives x 8 Euler steps) median {:.1} ms, min {:.1} ms over {calls} calls; {:.2} GFLOP per replan, {:.1} GFLOP/s ({threads} threads; paper: 104 ms on an RTX 4090)",
+                        row.config, row.depth, row.width, row.heads, row.parameters as f64 / 1e6,
+                        row.median_ms, row.min_ms, row.flops / 1e9, row.gflops
+                    );
+                }
+                rows.push(row);
+            }
+            // what the machine's f32 matrix products reach: at the paper model's MLP shape
+            // (40 tokens) and at a large shape
+            let at_model = matmul_gflops(40, 384, 1536, 50)?;
+            let large = matmul_gflops(1024, 1024, 1024, 5)?;
+            let need = rows
+                .iter()
+                .find(|r| r.config == "paper")
+                .map_or(0.0, |r| r.flops / 0.104 / 1e9);
+            if json {
+                println!(
+                    "{}",
+                    serde_json::json!({"configs": rows, "threads": threads,
+                        "matmul_gflops_40x384x1536": at_model, "matmul_gflops_1024": large,
+                        "paper_config_gflops_needed_for_104_ms": need})
+                );
+            } else {
+                println!(
+                    "f32 matrix products on this machine: {at_model:.1} GFLOP/s at 40x384 x 384x1536, {large:.1} GFLOP/s at 1024^3; the paper config needs {need:.0} GFLOP/s to replan in 104 ms"
+                );
             }
         }
         Cmd::Data {

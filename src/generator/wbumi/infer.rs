@@ -13,8 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::data::{context_rows, encode_oracle, OracleMode, ALIGNED, CONTEXT};
-use super::model::Dit;
 use super::repr::{decode_body, encode_body, encode_ee, Anchor, BODY_DIM};
+use super::sampler::Sampler;
 use super::train::{history_mask, load, Checkpoint};
 use crate::generator::{
     EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, FPS, HISTORY, LOOK_AHEAD,
@@ -32,7 +32,8 @@ pub fn default_checkpoint_dir() -> PathBuf {
 
 /// The learned WB-UMI generator.
 pub struct WbumiGenerator {
-    model: Dit,
+    /// The model in its sampling form (the checkpoint's DiT at the Euler grid's times).
+    sampler: Sampler,
     checkpoint: Checkpoint,
     robot: RobotModel,
     ankles: [usize; 2],
@@ -53,8 +54,9 @@ impl WbumiGenerator {
                 .link_index(n)
                 .ok_or_else(|| GeneratorError::Input(format!("model has no frame {n}")))
         };
+        let sampler = Sampler::new(&model, ODE_STEPS).map_err(Self::err)?;
         Ok(Self {
-            model,
+            sampler,
             checkpoint,
             robot: robot.clone(),
             ankles: [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?],
@@ -142,26 +144,30 @@ impl WbumiGenerator {
                 *v = 0.0;
             }
         }
-        let ee_t = Tensor::from_vec(ctx[..ALIGNED * cd].to_vec(), (1, ALIGNED, cd), &dev)
+        let ee_t = Tensor::from_vec(ctx[..ALIGNED * cd].to_vec(), (ALIGNED, cd), &dev)
             .map_err(Self::err)?;
-        let ctx_t = Tensor::from_vec(ctx, (1, CONTEXT, cd), &dev).map_err(Self::err)?;
+        let ctx_t = Tensor::from_vec(ctx, (CONTEXT, cd), &dev).map_err(Self::err)?;
         let hist_t =
-            Tensor::from_vec(st.body(&body), (1, HISTORY, BODY_DIM), &dev).map_err(Self::err)?;
+            Tensor::from_vec(st.body(&body), (HISTORY, BODY_DIM), &dev).map_err(Self::err)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let nf = ALIGNED - HISTORY;
         let noise: Vec<f32> = (0..nf * BODY_DIM)
             .map(|_| Distribution::<f64>::sample(&StandardNormal, &mut rng) as f32)
             .collect();
-        let mut z_f = Tensor::from_vec(noise, (1, nf, BODY_DIM), &dev).map_err(Self::err)?;
-        let mask = history_mask(1, &dev).map_err(|e| GeneratorError::Input(e.to_string()))?;
+        let mut z_f = Tensor::from_vec(noise, (nf, BODY_DIM), &dev).map_err(Self::err)?;
+        let mask = history_mask(1, &dev)
+            .and_then(|m| Ok(m.get(0)?))
+            .map_err(|e| GeneratorError::Input(e.to_string()))?;
+        // the cross-attention keys and values and the condition's input projection are the
+        // same for all Euler steps of the primitive
+        let prep = self
+            .sampler
+            .prepare(&ee_t, &mask, &ctx_t)
+            .map_err(Self::err)?;
         for k in 0..ODE_STEPS {
-            let tau = Tensor::new(&[k as f32 / ODE_STEPS as f32], &dev).map_err(Self::err)?;
-            let z = Tensor::cat(&[&hist_t, &z_f], 1).map_err(Self::err)?;
-            let v = self
-                .model
-                .forward(&z, &ee_t, &mask, &ctx_t, &tau)
-                .map_err(Self::err)?;
-            let v_f = v.narrow(1, HISTORY, nf).map_err(Self::err)?;
+            let z = Tensor::cat(&[&hist_t, &z_f], 0).map_err(Self::err)?;
+            let v = self.sampler.velocity(&prep, &z, k).map_err(Self::err)?;
+            let v_f = v.narrow(0, HISTORY, nf).map_err(Self::err)?;
             z_f = (z_f + (v_f / ODE_STEPS as f64).map_err(Self::err)?).map_err(Self::err)?;
         }
         let flat: Vec<f32> = z_f

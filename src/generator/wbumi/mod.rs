@@ -1,6 +1,6 @@
 //! The WB-UMI generator (paper section "WB-UMI: Real-Time EE-Conditioned Generation"): the
 //! representations ([`repr`]), training windows and standardization ([`data`]), the
-//! conditional DiT ([`model`]), differentiable FK for the losses ([`fk`]), masked flow-matching training ([`train`]) and streaming
+//! conditional DiT ([`model`]) and its sampling form ([`sampler`]), differentiable FK for the losses ([`fk`]), masked flow-matching training ([`train`]) and streaming
 //! inference as a [`crate::generator::Generator`] ([`infer`]).
 
 pub mod data;
@@ -9,6 +9,7 @@ pub mod infer;
 pub mod model;
 pub mod offline;
 pub mod repr;
+pub mod sampler;
 pub mod train;
 
 pub use infer::{default_checkpoint_dir, WbumiGenerator};

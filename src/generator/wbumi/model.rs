@@ -98,11 +98,11 @@ fn modulate(x: &Tensor, shift: &Tensor, scale: &Tensor) -> Result<Tensor> {
         .broadcast_add(&shift.unsqueeze(1)?)
 }
 
-struct Attention {
-    q: Linear,
-    k: Linear,
-    v: Linear,
-    o: Linear,
+pub(super) struct Attention {
+    pub(super) q: Linear,
+    pub(super) k: Linear,
+    pub(super) v: Linear,
+    pub(super) o: Linear,
     heads: usize,
 }
 
@@ -143,12 +143,12 @@ impl Attention {
     }
 }
 
-struct Block {
-    ada: Linear,
-    attn: Attention,
-    cross: Attention,
-    fc1: Linear,
-    fc2: Linear,
+pub(super) struct Block {
+    pub(super) ada: Linear,
+    pub(super) attn: Attention,
+    pub(super) cross: Attention,
+    pub(super) fc1: Linear,
+    pub(super) fc2: Linear,
 }
 
 impl Block {
@@ -180,19 +180,19 @@ impl Block {
 pub struct Dit {
     /// Its configuration.
     pub config: DitConfig,
-    body_in: Linear,
-    ctx_in: Linear,
-    body_pos: Tensor,
-    ctx_pos: Tensor,
-    t1: Linear,
-    t2: Linear,
-    blocks: Vec<Block>,
-    out_ada: Linear,
-    out: Linear,
+    pub(super) body_in: Linear,
+    pub(super) ctx_in: Linear,
+    pub(super) body_pos: Tensor,
+    pub(super) ctx_pos: Tensor,
+    pub(super) t1: Linear,
+    pub(super) t2: Linear,
+    pub(super) blocks: Vec<Block>,
+    pub(super) out_ada: Linear,
+    pub(super) out: Linear,
 }
 
 /// Sinusoidal embedding of the flow time τ ∈ [0, 1] (B,) → (B, dim).
-fn time_embedding(tau: &Tensor, dim: usize) -> Result<Tensor> {
+pub(super) fn time_embedding(tau: &Tensor, dim: usize) -> Result<Tensor> {
     let half = dim / 2;
     let dev = tau.device();
     let freqs: Vec<f32> = (0..half)
