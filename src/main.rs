@@ -376,6 +376,17 @@ enum TrainCmd {
         /// Train without the oracle root / feet inputs (EE condition only).
         #[arg(long)]
         no_oracle: bool,
+        /// Weight of the second-difference (acceleration) term of L_coord.
+        #[arg(long, default_value_t = 1.0)]
+        accel_weight: f64,
+        /// Largest share of a batch trained as primitive pairs whose second history the
+        /// model generated (ramped up from 0 over the run); 0: ground-truth histories only.
+        #[arg(long, default_value_t = 0.0)]
+        pair_share: f64,
+        /// Start from this checkpoint's weights and standardization (fine-tuning: a fresh
+        /// schedule of --steps steps; its loss log is continued).
+        #[arg(long)]
+        init: Option<PathBuf>,
     },
 }
 
@@ -986,6 +997,9 @@ fn main() -> Result<()> {
                     resume,
                     fk_weight,
                     no_oracle,
+                    accel_weight,
+                    pair_share,
+                    init,
                 },
         } => {
             use wbumi::generator::wbumi::{data as wd, model::DitConfig, train as wt};
@@ -995,9 +1009,10 @@ fn main() -> Result<()> {
             config.oracle = !no_oracle;
             let mut windows: Vec<(wd::Window, String)> = Vec::new();
             let mut manifest = Vec::new();
-            for c in wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
+            let clips = wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
                 eprintln!("skipping {}: {e}", f.display())
-            }) {
+            });
+            for c in &clips {
                 let w = wd::clip_windows(&model, &c.motion, &c.category, stride);
                 manifest.push(serde_json::json!({"file": c.file.display().to_string(), "category": c.category, "frames_30hz": c.motion.len(), "windows": w.len()}));
                 windows.extend(w.into_iter().map(|w| (w, c.category.clone())));
@@ -1026,6 +1041,28 @@ fn main() -> Result<()> {
                 &out.join("manifest.json"),
                 &serde_json::to_vec_pretty(&man)?,
             )?;
+            // primitive pairs from the training categories' clips only
+            let pairs = (pair_share > 0.0).then(|| {
+                let train_clips: Vec<&wbumi::motion::Motion> = clips
+                    .iter()
+                    .filter(|c| splits.get(&c.category).copied() == Some("train"))
+                    .map(|c| &c.motion)
+                    .collect();
+                wd::PairData::new(&model, &train_clips, stride)
+            });
+            if let Some(p) = &pairs {
+                eprintln!(
+                    "{} primitive pairs for the generated-history windows",
+                    p.len()
+                );
+            }
+            let init_steps = match &init {
+                Some(dir) => {
+                    let c: wt::Checkpoint = wt::read_json(&dir.join("config.json"))?;
+                    c.options.init_steps + c.steps_done
+                }
+                None => 0,
+            };
             let opts = wt::TrainOptions {
                 config,
                 steps,
@@ -1034,7 +1071,15 @@ fn main() -> Result<()> {
                 seed,
                 fk_weight,
                 oracle_probs: if no_oracle { [0.0, 0.0] } else { [0.2, 0.2] },
+                accel_weight,
+                pair_share,
+                init_from: init.as_ref().map(|d| d.display().to_string()),
                 ..Default::default()
+            };
+            let set = wt::TrainSet {
+                train: &train,
+                val: &val,
+                pairs: pairs.as_ref(),
             };
             let bar = indicatif::ProgressBar::new(steps as u64);
             bar.set_style(
@@ -1044,8 +1089,8 @@ fn main() -> Result<()> {
                 .expect("template"),
             );
             let clock = std::time::Instant::now();
-            let c = wt::train(&model, &train, &val, &opts, &out, resume, &mut |r| {
-                bar.set_position(r.step as u64 + 1);
+            let c = wt::train(&model, &set, &opts, &out, resume, &mut |r| {
+                bar.set_position((r.step + 1).saturating_sub(init_steps) as u64);
                 bar.set_message(format!(
                     "loss {:.4} fm {:.4} val {}",
                     r.total,
@@ -1054,7 +1099,7 @@ fn main() -> Result<()> {
                 ));
                 if !std::io::IsTerminal::is_terminal(&std::io::stderr()) && r.step % 250 == 0 {
                     eprintln!(
-                        "step {} loss {:.4} fm {:.4} state {:.4} coord {:.4} ee {:.4} skate {:.4} val_fm {:?} ({:.0} s)",
+                        "step {} loss {:.4} fm {:.4} state {:.4} coord {:.4} ee {:.4} skate {:.4} val_fm {:?} pairs {} ({:.0} s)",
                         r.step,
                         r.total,
                         r.fm,
@@ -1063,6 +1108,7 @@ fn main() -> Result<()> {
                         r.ee,
                         r.skate,
                         r.val_fm,
+                        r.pairs,
                         clock.elapsed().as_secs_f64()
                     );
                 }

@@ -66,6 +66,10 @@ pub struct Window {
     pub oracle: Vec<[f64; ORACLE_DIM]>,
     /// The clip's action category.
     pub category: String,
+    /// When the history is not the clip's (the second window of a primitive pair): the
+    /// clip's own body row of the last history frame, in this window's anchor frame — what
+    /// the future's first differences are measured from. `None`: the last history row.
+    pub prev_gt: Option<[f64; BODY_DIM]>,
 }
 
 /// The hands and ankles of every frame of a clip (FK).
@@ -138,19 +142,28 @@ pub fn clip_kinematics(model: &RobotModel, clip: &Motion) -> Option<ClipKinemati
 /// The first frame's increments are zero, as at inference, where the generator sees only the
 /// H history frames.
 pub fn encode_window(k: &ClipKinematics, start: usize, category: &str) -> Window {
-    let anchor = Anchor::of(&k.frames[start].base);
-    let body = encode_body(
-        &k.frames[start..start + ALIGNED],
+    let r = start..start + WINDOW;
+    encode_window_parts(
+        &k.frames[r.clone()],
         &k.contacts[start..start + ALIGNED],
-        None,
-        &anchor,
-    );
-    let ee_all = encode_ee(
-        &k.hands[start..start + WINDOW],
-        &k.hands[start],
-        None,
-        &anchor,
-    );
+        &k.hands[r.clone()],
+        &k.ankles[r],
+        category,
+    )
+}
+
+/// Encodes a window from its world-frame parts, anchored at its first frame: `frames`,
+/// `hands` and `ankles` of the WINDOW frames, `contacts` of the H + F aligned ones.
+pub fn encode_window_parts(
+    frames: &[Configuration],
+    contacts: &[[bool; 2]],
+    hands: &[[Isometry3<f64>; 2]],
+    ankles: &[[Vector3<f64>; 2]],
+    category: &str,
+) -> Window {
+    let anchor = Anchor::of(&frames[0].base);
+    let body = encode_body(&frames[..ALIGNED], &contacts[..ALIGNED], None, &anchor);
+    let ee_all = encode_ee(hands, &hands[0], None, &anchor);
     let mut ee = ee_all[..ALIGNED].to_vec();
     ee.extend(sample_look_ahead(
         &ee_all,
@@ -158,16 +171,152 @@ pub fn encode_window(k: &ClipKinematics, start: usize, category: &str) -> Window
         LOOK_AHEAD,
         LOOK_AHEAD_STRIDE,
     ));
-    let oracle = context_rows(&encode_oracle(
-        &k.frames[start..start + WINDOW],
-        &k.ankles[start..start + WINDOW],
-        &anchor,
-    ));
+    let oracle = context_rows(&encode_oracle(frames, ankles, &anchor));
     Window {
         body,
         ee,
         oracle,
         category: category.to_string(),
+        prev_gt: None,
+    }
+}
+
+/// Training clips kept whole for primitive pairs (paper: training on pairs of consecutive
+/// primitives, the second's history gradually replaced by the first's generation): pair
+/// `i` is the window at `starts[i]` and the one F frames later, which begins with the last
+/// H frames of the first one's prediction.
+pub struct PairData {
+    /// The clips' kinematics.
+    pub clips: Vec<ClipKinematics>,
+    /// (clip, first window's start) of every pair.
+    pub starts: Vec<(usize, usize)>,
+    ankle_links: [usize; 2],
+}
+
+impl PairData {
+    /// The pairs of the 30 Hz clips, a first window every `stride` frames.
+    pub fn new(model: &RobotModel, clips: &[&Motion], stride: usize) -> Self {
+        let mut out = Self {
+            clips: Vec::new(),
+            starts: Vec::new(),
+            ankle_links: [
+                model.link_index(g1_frames::LEFT_ANKLE).unwrap_or(0),
+                model.link_index(g1_frames::RIGHT_ANKLE).unwrap_or(0),
+            ],
+        };
+        for clip in clips {
+            if (clip.fps - FPS).abs() > 1e-6 || clip.len() < PRIMITIVE + WINDOW {
+                continue;
+            }
+            let Some(k) = clip_kinematics(model, clip) else {
+                continue;
+            };
+            let c = out.clips.len();
+            out.starts.extend(
+                (0..=clip.len() - PRIMITIVE - WINDOW)
+                    .step_by(stride.max(1))
+                    .map(|s| (c, s)),
+            );
+            out.clips.push(k);
+        }
+        out
+    }
+
+    /// Pairs.
+    pub fn len(&self) -> usize {
+        self.starts.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.starts.is_empty()
+    }
+
+    /// The anchor of pair `i`'s first window (its first frame's root).
+    pub fn anchor(&self, i: usize) -> Anchor {
+        let (c, s) = self.starts[i];
+        Anchor::of(&self.clips[c].frames[s].base)
+    }
+
+    /// The clip's own frames where pair `i`'s second window has its history.
+    pub fn ground_truth_history(&self, i: usize) -> Vec<Configuration> {
+        let (c, s) = self.starts[i];
+        self.clips[c].frames[s + PRIMITIVE..s + PRIMITIVE + HISTORY].to_vec()
+    }
+
+    /// The first window of pair `i`.
+    pub fn first(&self, i: usize) -> Window {
+        let (c, s) = self.starts[i];
+        encode_window(&self.clips[c], s, "")
+    }
+
+    /// The second window of pair `i` with its H history frames replaced by `history`
+    /// (world frame; in deployment, the first primitive's last H generated frames): anchored
+    /// at `history[0]` as at inference, history contacts from the FK of `history` (ankle
+    /// height and speed, as inference labels them), the rest from the clip.
+    pub fn second_with_history(
+        &self,
+        model: &RobotModel,
+        i: usize,
+        history: &[Configuration],
+    ) -> Window {
+        let (c, s) = self.starts[i];
+        let k = &self.clips[c];
+        let s2 = s + PRIMITIVE;
+        let h = history.len().min(HISTORY);
+        let mut frames: Vec<Configuration> = history[..h].to_vec();
+        frames.extend_from_slice(&k.frames[s2 + h..s2 + WINDOW]);
+        let mut ankles: [Vec<Vector3<f64>>; 2] = [Vec::new(), Vec::new()];
+        for q in &history[..h] {
+            let fk = model.forward_kinematics(q);
+            for (a, &link) in ankles.iter_mut().zip(&self.ankle_links) {
+                a.push(fk.poses[link].translation.vector);
+            }
+        }
+        let label = |side: usize| {
+            crate::metrics::foot::contact_labels(&ankles[side], FPS)
+                .unwrap_or_else(|_| vec![false; h])
+        };
+        let (l, r) = (label(0), label(1));
+        let mut contacts: Vec<[bool; 2]> = l.into_iter().zip(r).map(|(a, b)| [a, b]).collect();
+        contacts.extend_from_slice(&k.contacts[s2 + h..s2 + ALIGNED]);
+        let mut ankle_rows: Vec<[Vector3<f64>; 2]> = ankles[0]
+            .iter()
+            .zip(&ankles[1])
+            .map(|(a, b)| [*a, *b])
+            .collect();
+        ankle_rows.extend_from_slice(&k.ankles[s2 + h..s2 + WINDOW]);
+        let mut w = encode_window_parts(
+            &frames,
+            &contacts,
+            &k.hands[s2..s2 + WINDOW],
+            &ankle_rows,
+            "",
+        );
+        // the future keeps the clip's own increments (from the clip's last history frame,
+        // not from the generated one: a target that jumped back to the clip at the first
+        // future frame would teach a snap at every primitive boundary), and the first
+        // differences of the future are measured from the clip's last history frame
+        let anchor = Anchor::of(&history[0].base);
+        let gt_last = &k.frames[s2 + h - 1];
+        let future = encode_body(
+            &k.frames[s2 + h..s2 + ALIGNED],
+            &k.contacts[s2 + h..s2 + ALIGNED],
+            Some(gt_last),
+            &anchor,
+        );
+        w.body.truncate(h);
+        w.body.extend(future);
+        let before = (s2 + h >= 2).then(|| &k.frames[s2 + h - 2]);
+        w.prev_gt = encode_body(
+            std::slice::from_ref(gt_last),
+            &k.contacts[s2 + h - 1..s2 + h],
+            before,
+            &anchor,
+        )
+        .first()
+        .copied();
+        w
     }
 }
 
@@ -420,6 +569,65 @@ mod tests {
     use super::*;
     use crate::generator::synth::Synthesizer;
     use crate::robot::load_g1;
+
+    #[test]
+    fn a_pairs_second_window_is_the_clips_window_f_frames_later_with_the_given_history() {
+        let (model, table) = load_g1().unwrap();
+        let mut synth = Synthesizer::new(&model, &table).unwrap();
+        let clip = synth.clip(2, 3).unwrap();
+        let pairs = PairData::new(&model, &[&clip], 16);
+        assert!(!pairs.is_empty());
+        let k = &pairs.clips[0];
+        for i in [0, pairs.len() - 1] {
+            let (_, s) = pairs.starts[i];
+            // with the clip's own history it is the clip's window (contacts of the history
+            // are labelled from those H frames alone, as at inference: not compared)
+            let gt = &k.frames[s + PRIMITIVE..s + PRIMITIVE + HISTORY];
+            let w = pairs.second_with_history(&model, i, gt);
+            let want = encode_window(k, s + PRIMITIVE, "");
+            for (a, b) in w.body.iter().zip(&want.body) {
+                assert!(a[..CONTACT_AT]
+                    .iter()
+                    .zip(b)
+                    .all(|(x, y)| (x - y).abs() < 1e-9));
+            }
+            assert_eq!(w.ee, want.ee);
+            assert_eq!(w.oracle, want.oracle);
+            let prev = w.prev_gt.unwrap();
+            assert!(prev[..CONTACT_AT]
+                .iter()
+                .zip(&want.body[HISTORY - 1])
+                .all(|(x, y)| (x - y).abs() < 1e-9));
+            assert_eq!(pairs.first(i).body, encode_window(k, s, "").body);
+            // a history displaced by 10 cm moves the anchor: the future's planar position
+            // in the anchor frame moves by the opposite amount
+            let shifted: Vec<Configuration> = gt
+                .iter()
+                .map(|c| {
+                    let mut c = c.clone();
+                    c.base.translation.vector.x += 0.1;
+                    c
+                })
+                .collect();
+            let w2 = pairs.second_with_history(&model, i, &shifted);
+            let dx = w2.body[HISTORY + 5][9] - want.body[HISTORY + 5][9];
+            let dy = w2.body[HISTORY + 5][10] - want.body[HISTORY + 5][10];
+            assert!(((dx * dx + dy * dy).sqrt() - 0.1).abs() < 1e-6, "{dx} {dy}");
+            assert!(w2.body[0][9].abs() < 1e-12, "anchored at the given history");
+            // the future's increments are the clip's, not a jump from the given history
+            for j in HISTORY..ALIGNED {
+                assert!((w2.body[j][5] - want.body[j][5]).abs() < 1e-9, "frame {j}");
+            }
+            let p2 = w2.prev_gt.unwrap();
+            assert!(
+                ((p2[9] - want.body[HISTORY - 1][9]).powi(2)
+                    + (p2[10] - want.body[HISTORY - 1][10]).powi(2)
+                    - 0.01)
+                    .abs()
+                    < 1e-6
+            );
+        }
+    }
 
     #[test]
     fn windows_splits_and_standardization() {

@@ -275,6 +275,22 @@ pub fn new_model(config: &DitConfig, seed: u64) -> Result<(Dit, candle_nn::VarMa
     Ok((model, varmap))
 }
 
+/// The model with the current values of `varmap`'s variables, detached from them (no
+/// gradient tracking; later updates of the variables do not reach it): what training
+/// samples with, e.g. the generated histories of primitive pairs.
+pub fn frozen_copy(varmap: &candle_nn::VarMap, config: &DitConfig) -> Result<Dit> {
+    let data = varmap.data().lock().expect("var map lock");
+    let tensors: std::collections::HashMap<String, Tensor> = data
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect();
+    drop(data);
+    Dit::new(
+        config,
+        VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu),
+    )
+}
+
 /// Overwrites every variable of `varmap` in name order from `seed` (candle's CPU generator
 /// cannot be seeded): weights (rank ≥ 2) `N(0, 1/fan_in)` with fan_in the product of all
 /// but the first dimension, biases and the variables `zero` names 0, position embeddings

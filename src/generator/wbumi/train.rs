@@ -12,7 +12,6 @@
 //! The factor 100 puts a 10 cm error at 1/3, about the size of L_FM late in training.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
@@ -20,12 +19,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::data::{OracleMode, Standardizer, Window, ALIGNED, CONTEXT};
+use super::data::{OracleMode, PairData, Standardizer, Window, ALIGNED, CONTEXT};
 use super::fk::{TensorFk, FK_ANKLES, FK_HANDS};
-use super::model::{new_model, Dit, DitConfig};
-use super::repr::{BODY_DIM, CONTACT_AT, JOINTS_AT, JOINT_INC_AT, NJ};
+use super::model::{frozen_copy, new_model, Dit, DitConfig};
+use super::repr::{decode_body, BODY_DIM, CONTACT_AT, JOINTS_AT, JOINT_INC_AT, NJ};
 use crate::generator::HISTORY;
-use crate::robot::RobotModel;
+use crate::robot::{Configuration, RobotModel};
 
 /// Errors of training and loading.
 #[derive(Debug, thiserror::Error)]
@@ -73,6 +72,20 @@ pub struct TrainOptions {
     /// and feet (models with `config.oracle`); the rest is EE only.
     #[serde(default)]
     pub oracle_probs: [f64; 2],
+    /// Primitive pairs (paper: the second primitive's ground-truth history gradually
+    /// replaced by the first's generation): the share of each batch trained as the second
+    /// window of a pair whose history the current model generated (8 Euler steps from the
+    /// first window, EE only), ramped linearly from 0 at the first step to this at the last.
+    /// 0 (the default) trains on ground-truth histories only.
+    #[serde(default)]
+    pub pair_share: f64,
+    /// The checkpoint the weights (and standardization) started from, if not from scratch.
+    #[serde(default)]
+    pub init_from: Option<String>,
+    /// Steps the starting checkpoint had been trained for (the loss log continues from
+    /// there).
+    #[serde(default)]
+    pub init_steps: usize,
 }
 
 impl Default for TrainOptions {
@@ -87,6 +100,9 @@ impl Default for TrainOptions {
             accel_weight: 1.0,
             fk_weight: 1.0,
             oracle_probs: [0.2, 0.2],
+            pair_share: 0.0,
+            init_from: None,
+            init_steps: 0,
         }
     }
 }
@@ -116,6 +132,9 @@ pub struct Batch {
     pub ee: Tensor,
     /// Condition context (B, H + F + K / d, C).
     pub ctx: Tensor,
+    /// The clip's own last history frame (B, 1, 73), standardized: the last history row,
+    /// or [`Window::prev_gt`] where the history was generated.
+    pub last_gt: Tensor,
 }
 
 /// Builds the tensors of `windows[idx]`, window `k` with the oracle conditions `modes[k]`
@@ -128,14 +147,27 @@ pub fn batch(
     config: &DitConfig,
     dev: &Device,
 ) -> Result<Batch, TrainError> {
-    let b = idx.len();
+    let refs: Vec<&Window> = idx.iter().map(|&i| &windows[i]).collect();
+    batch_of(&refs, modes, st, config, dev)
+}
+
+/// [`batch`] of the given windows.
+pub fn batch_of(
+    windows: &[&Window],
+    modes: &[OracleMode],
+    st: &Standardizer,
+    config: &DitConfig,
+    dev: &Device,
+) -> Result<Batch, TrainError> {
+    let b = windows.len();
     let c = config.cond_dim();
     let mut body = Vec::with_capacity(b * ALIGNED * BODY_DIM);
     let mut ee = Vec::with_capacity(b * ALIGNED * c);
     let mut ctx = Vec::with_capacity(b * CONTEXT * c);
-    for (k, &i) in idx.iter().enumerate() {
-        let w = &windows[i];
+    let mut last_gt = Vec::with_capacity(b * BODY_DIM);
+    for (k, w) in windows.iter().enumerate() {
         body.extend(st.body(&w.body));
+        last_gt.extend(st.body(&[w.prev_gt.unwrap_or(w.body[HISTORY - 1])]));
         let mode = modes.get(k).copied().unwrap_or(OracleMode::None);
         let e = st.condition(&w.ee, &w.oracle, mode, config.oracle);
         ee.extend_from_slice(&e[..ALIGNED * c]);
@@ -145,7 +177,60 @@ pub fn batch(
         body: Tensor::from_vec(body, (b, ALIGNED, BODY_DIM), dev)?,
         ee: Tensor::from_vec(ee, (b, ALIGNED, c), dev)?,
         ctx: Tensor::from_vec(ctx, (b, CONTEXT, c), dev)?,
+        last_gt: Tensor::from_vec(last_gt, (b, 1, BODY_DIM), dev)?,
     })
+}
+
+/// The histories of the second windows of `pairs[ids]` as deployment makes them: the last H
+/// frames (world) of the first primitive that `model` generates from each first window (EE
+/// condition only, full look-ahead, [`super::infer::ODE_STEPS`] Euler steps from noise drawn
+/// from `rng`). `None` for a pair whose generation is not finite.
+pub fn generated_histories(
+    model: &Dit,
+    pairs: &PairData,
+    ids: &[usize],
+    st: &Standardizer,
+    rng: &mut ChaCha8Rng,
+) -> Result<Vec<Option<Vec<Configuration>>>, TrainError> {
+    let steps = super::infer::ODE_STEPS;
+    let dev = Device::Cpu;
+    let b = ids.len();
+    if b == 0 {
+        return Ok(Vec::new());
+    }
+    let firsts: Vec<Window> = ids.iter().map(|&i| pairs.first(i)).collect();
+    let refs: Vec<&Window> = firsts.iter().collect();
+    let bt = batch_of(&refs, &[], st, &model.config, &dev)?;
+    let nf = ALIGNED - HISTORY;
+    let hist = bt.body.narrow(1, 0, HISTORY)?;
+    let noise: Vec<f32> = (0..b * nf * BODY_DIM)
+        .map(|_| rand_distr::Distribution::<f64>::sample(&rand_distr::StandardNormal, rng) as f32)
+        .collect();
+    let mut z_f = Tensor::from_vec(noise, (b, nf, BODY_DIM), &dev)?;
+    let mask = history_mask(b, &dev)?;
+    for k in 0..steps {
+        let tau = Tensor::from_vec(vec![k as f32 / steps as f32; b], (b,), &dev)?;
+        let z = Tensor::cat(&[&hist, &z_f], 1)?;
+        let v = model.forward(&z, &bt.ee, &mask, &bt.ctx, &tau)?;
+        z_f = (z_f + (v.narrow(1, HISTORY, nf)? / steps as f64)?)?;
+    }
+    let flat: Vec<f32> = z_f.flatten_all()?.to_vec1()?;
+    Ok(ids
+        .iter()
+        .zip(flat.chunks(nf * BODY_DIM))
+        .map(|(&i, rows)| {
+            if !rows.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            let frames = decode_body(&st.unbody(rows), &pairs.anchor(i));
+            Some(
+                frames[nf - HISTORY..]
+                    .iter()
+                    .map(|(c, _)| c.clone())
+                    .collect(),
+            )
+        })
+        .collect())
 }
 
 /// What the FK-based losses need: the FK chains and the body standardization as tensors.
@@ -331,10 +416,12 @@ pub fn losses(
     // clean estimate, eq. eq:clean-estimate
     let x_hat = (&z_f + v_f.broadcast_mul(&(1.0 - &tau3)?)?)?;
     let l_state = (&x_hat - &x1)?.sqr()?.mean_all()?;
-    // first and second differences, continuing from the last history frame
+    // first and second differences, continuing from the last history frame: the estimate
+    // from the history it was given, the data from the clip's own (they differ where the
+    // history was generated: the estimate is asked to continue smoothly from it)
     let last = hist.narrow(1, HISTORY - 1, 1)?;
     let seq_hat = Tensor::cat(&[&last, &x_hat], 1)?;
-    let seq = Tensor::cat(&[&last, &x1], 1)?;
+    let seq = Tensor::cat(&[&bt.last_gt, &x1], 1)?;
     let d1 = |t: &Tensor| -> candle_core::Result<Tensor> {
         let n = t.dim(1)?;
         t.narrow(1, 1, n - 1)? - t.narrow(1, 0, n - 1)?
@@ -388,6 +475,9 @@ pub struct LossRow {
     pub val_fm: Option<f64>,
     /// Learning rate.
     pub lr: f64,
+    /// Windows of the batch that were primitive pairs with a generated history.
+    #[serde(default)]
+    pub pairs: usize,
 }
 
 fn file_err(file: &Path, e: impl std::fmt::Display) -> TrainError {
@@ -397,26 +487,67 @@ fn file_err(file: &Path, e: impl std::fmt::Display) -> TrainError {
     }
 }
 
-/// Trains a model on `train` (validated on `val`) and writes `out/{model.safetensors,
-/// config.json, loss.csv}` (every `save_every` steps and at the end, atomically).
-/// `resume` continues from the checkpoint in `out` (weights and step; the optimizer state
-/// starts afresh).
+/// What [`train`] trains on.
+pub struct TrainSet<'a> {
+    /// Training windows (ground-truth histories).
+    pub train: &'a [Window],
+    /// Validation windows (the validation L_FM).
+    pub val: &'a [Window],
+    /// Primitive pairs of the training clips (used when `pair_share > 0`).
+    pub pairs: Option<&'a PairData>,
+}
+
+/// Trains a model on `data` and writes `out/{model.safetensors, config.json, loss.csv}`
+/// (every 500 steps and at the end, atomically). `resume` continues from the checkpoint in
+/// `out` (weights and step; the optimizer state starts afresh). With `opts.init_from` the
+/// weights and standardization start from that checkpoint (fine-tuning; a fresh schedule of
+/// `opts.steps` steps, its loss log continued).
 pub fn train(
     robot: &RobotModel,
-    train: &[Window],
-    val: &[Window],
+    data: &TrainSet<'_>,
     opts: &TrainOptions,
     out: &Path,
     resume: bool,
     progress: &mut dyn FnMut(&LossRow),
 ) -> Result<Checkpoint, TrainError> {
+    let (train, val) = (data.train, data.val);
     if train.is_empty() {
         return Err(TrainError::NoData("the training split is empty".into()));
     }
+    let pairs = data
+        .pairs
+        .filter(|p| !p.is_empty() && opts.pair_share > 0.0);
+    if opts.pair_share > 0.0 && pairs.is_none() {
+        return Err(TrainError::NoData(format!(
+            "pair_share {} needs primitive pairs (clips of at least {} frames)",
+            opts.pair_share,
+            super::data::WINDOW + crate::generator::PRIMITIVE
+        )));
+    }
     std::fs::create_dir_all(out).map_err(|e| file_err(out, e))?;
     let dev = Device::Cpu;
+    let mut opts = opts.clone();
     let (model, mut varmap) = new_model(&opts.config, opts.seed)?;
-    let st = Standardizer::fit(train);
+    let mut st = Standardizer::fit(train);
+    let mut rows: Vec<LossRow> = Vec::new();
+    if let Some(init) = opts.init_from.clone() {
+        let dir = Path::new(&init);
+        let c: Checkpoint = read_json(&dir.join("config.json"))?;
+        if c.options.config != opts.config {
+            return Err(file_err(
+                &dir.join("config.json"),
+                format!(
+                    "config: the starting checkpoint is {:?}, the run asks for {:?}",
+                    c.options.config, opts.config
+                ),
+            ));
+        }
+        let w = dir.join("model.safetensors");
+        varmap.load(&w).map_err(|e| file_err(&w, e))?;
+        st = c.standardizer;
+        opts.init_steps = c.options.init_steps + c.steps_done;
+        rows = read_loss_csv(&dir.join("loss.csv"));
+    }
     let geometry = if opts.fk_weight > 0.0 {
         Some(LossGeometry::new(robot, &st, opts.fk_weight)?)
     } else {
@@ -428,6 +559,7 @@ pub fn train(
         varmap.load(&weights)?;
         let c: Checkpoint = read_json(&out.join("config.json"))?;
         start = c.steps_done;
+        rows = read_loss_csv(&out.join("loss.csv"));
     }
     let params = ParamsAdamW {
         lr: opts.lr,
@@ -436,21 +568,29 @@ pub fn train(
     };
     let mut opt = AdamW::new(varmap.all_vars(), params)?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x7f4a_7c15 ^ start as u64);
-    let mut rows: Vec<LossRow> = if resume {
-        read_loss_csv(&out.join("loss.csv"))
-    } else {
-        Vec::new()
-    };
     let mut last = (0.0, None);
-    let clock = Instant::now();
     for step in start..opts.steps {
         let lr = learning_rate(opts.lr, step, opts.steps);
         opt.set_learning_rate(lr);
-        let idx: Vec<usize> = (0..opts.batch)
+        // primitive pairs, their share ramped up over the run (no draws when off, so the
+        // batches of a run without pairs are unchanged)
+        let n_pair = match pairs {
+            Some(_) => {
+                let share = opts.pair_share * step as f64 / opts.steps.max(1) as f64;
+                (0..opts.batch)
+                    .filter(|_| rng.random::<f64>() < share)
+                    .count()
+            }
+            None => 0,
+        };
+        let idx: Vec<usize> = (0..opts.batch - n_pair)
             .map(|_| rng.random_range(0..train.len()))
             .collect();
-        let modes: Vec<OracleMode> = idx
-            .iter()
+        let pair_ids: Vec<usize> = match pairs {
+            Some(p) => (0..n_pair).map(|_| rng.random_range(0..p.len())).collect(),
+            None => Vec::new(),
+        };
+        let modes: Vec<OracleMode> = (0..opts.batch)
             .map(|_| {
                 let u = rng.random::<f64>();
                 if u < opts.oracle_probs[0] {
@@ -462,7 +602,23 @@ pub fn train(
                 }
             })
             .collect();
-        let bt = batch(train, &idx, &modes, &st, &opts.config, &dev)?;
+        let seconds: Vec<Window> = match pairs {
+            Some(p) if n_pair > 0 => {
+                let frozen = frozen_copy(&varmap, &opts.config)?;
+                generated_histories(&frozen, p, &pair_ids, &st, &mut rng)?
+                    .into_iter()
+                    .zip(&pair_ids)
+                    .map(|(h, &i)| match h {
+                        Some(h) => p.second_with_history(robot, i, &h),
+                        // a generation that is not finite: its ground-truth history instead
+                        None => p.second_with_history(robot, i, &p.ground_truth_history(i)),
+                    })
+                    .collect()
+            }
+            _ => Vec::new(),
+        };
+        let refs: Vec<&Window> = idx.iter().map(|&i| &train[i]).chain(&seconds).collect();
+        let bt = batch_of(&refs, &modes, &st, &opts.config, &dev)?;
         let terms = losses(
             &model,
             &bt,
@@ -493,7 +649,7 @@ pub fn train(
             None
         };
         let row = LossRow {
-            step,
+            step: opts.init_steps + step,
             total: tv,
             fm: scalar(&terms.fm)?,
             state: scalar(&terms.state)?,
@@ -502,6 +658,7 @@ pub fn train(
             skate: scalar(&terms.skate)?,
             val_fm,
             lr,
+            pairs: n_pair,
         };
         last = (row.fm, val_fm.or(last.1));
         if log {
@@ -509,10 +666,9 @@ pub fn train(
         }
         rows.push(row);
         if (step + 1) % 500 == 0 || step + 1 == opts.steps {
-            save(&varmap, &model, opts, &st, step + 1, last, &rows, out)?;
+            save(&varmap, &model, &opts, &st, step + 1, last, &rows, out)?;
         }
     }
-    let _ = clock;
     crate::motion::write_atomic(&out.join("loss.svg"), loss_plot_svg(&rows).as_bytes())
         .map_err(|e| file_err(out, e))?;
     read_json(&out.join("config.json"))
@@ -631,10 +787,10 @@ fn save(
     };
     let json = serde_json::to_vec_pretty(&c).expect("checkpoint serializes");
     crate::motion::write_atomic(&out.join("config.json"), &json).map_err(|e| file_err(out, e))?;
-    let mut csv = String::from("step,total,fm,state,coord,ee,skate,val_fm,lr\n");
+    let mut csv = String::from("step,total,fm,state,coord,ee,skate,val_fm,lr,pairs\n");
     for r in rows {
         csv.push_str(&format!(
-            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3e}\n",
+            "{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{:.3e},{}\n",
             r.step,
             r.total,
             r.fm,
@@ -643,7 +799,8 @@ fn save(
             r.ee,
             r.skate,
             r.val_fm.map_or(String::new(), |v| format!("{v:.6}")),
-            r.lr
+            r.lr,
+            r.pairs
         ));
     }
     crate::motion::write_atomic(&out.join("loss.csv"), csv.as_bytes())
@@ -669,6 +826,7 @@ fn read_loss_csv(path: &Path) -> Vec<LossRow> {
                 skate: c.get(6)?.parse().ok()?,
                 val_fm: c.get(7).and_then(|v| v.parse().ok()),
                 lr: c.get(8)?.parse().ok()?,
+                pairs: c.get(9).and_then(|v| v.parse().ok()).unwrap_or(0),
             })
         })
         .collect()
@@ -745,7 +903,12 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("wbumi-train-{}", std::process::id()));
         let mut first = None;
         let mut last = 0.0;
-        let c = train(&model, &w, &w[..4], &opts, &dir, false, &mut |r| {
+        let set = TrainSet {
+            train: &w,
+            val: &w[..4],
+            pairs: None,
+        };
+        let c = train(&model, &set, &opts, &dir, false, &mut |r| {
             first.get_or_insert(r.total);
             last = r.total;
         })
@@ -759,5 +922,89 @@ mod tests {
         let (_m, c2) = load(&dir).unwrap();
         assert_eq!(c2.steps_done, 60);
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn pair_training_generates_histories_deterministically_and_fine_tunes_from_a_checkpoint() {
+        let (model, table) = load_g1().unwrap();
+        let mut synth = Synthesizer::new(&model, &table).unwrap();
+        let clips: Vec<_> = (0..2).map(|i| synth.clip(5, i).unwrap()).collect();
+        let mut w = Vec::new();
+        for c in &clips {
+            w.extend(clip_windows(&model, c, "c", 8));
+        }
+        let refs: Vec<&crate::motion::Motion> = clips.iter().collect();
+        let pairs = PairData::new(&model, &refs, 8);
+        assert!(!pairs.is_empty());
+        let cfg = DitConfig {
+            depth: 1,
+            width: 32,
+            heads: 2,
+            ..DitConfig::small()
+        };
+        let base = TrainOptions {
+            config: cfg,
+            steps: 12,
+            batch: 8,
+            lr: 2e-3,
+            ..Default::default()
+        };
+        let root = std::env::temp_dir().join(format!("wbumi-pairs-{}", std::process::id()));
+        let set = TrainSet {
+            train: &w,
+            val: &w[..2],
+            pairs: Some(&pairs),
+        };
+        let scratch = root.join("scratch");
+        train(&model, &set, &base, &scratch, false, &mut |_| {}).unwrap();
+        let run = |dir: &Path| {
+            let opts = TrainOptions {
+                pair_share: 1.0,
+                init_from: Some(scratch.display().to_string()),
+                ..base.clone()
+            };
+            train(&model, &set, &opts, dir, false, &mut |_| {}).unwrap();
+            read_loss_csv(&dir.join("loss.csv"))
+        };
+        let a = run(&root.join("a"));
+        let b = run(&root.join("b"));
+        // the fine-tune continues the starting checkpoint's log: 12 + 12 rows, steps 0..24
+        assert_eq!(a.len(), 24);
+        assert_eq!(a.last().unwrap().step, 23);
+        // the share ramps up: none at the first step, most of the batch near the end
+        assert_eq!(a[12].pairs, 0);
+        assert!(
+            a[20..].iter().map(|r| r.pairs).sum::<usize>() > 10,
+            "{:?}",
+            a
+        );
+        // same seed, same generated histories, same losses
+        let losses = |r: &[LossRow]| r.iter().map(|r| r.total).collect::<Vec<_>>();
+        assert_eq!(losses(&a), losses(&b));
+        // the generated histories are the model's own: finite, and not the clip's
+        let (dit, c) = load(&root.join("a")).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let h = generated_histories(&dit, &pairs, &[0, 1], &c.standardizer, &mut rng).unwrap();
+        let h0 = h[0].as_ref().unwrap();
+        assert_eq!(h0.len(), HISTORY);
+        let gt = pairs.ground_truth_history(0);
+        let d: f64 = h0
+            .iter()
+            .zip(&gt)
+            .flat_map(|(x, y)| x.q.iter().zip(&y.q).map(|(a, b)| (a - b).abs()))
+            .sum();
+        assert!(d.is_finite() && d > 1e-3, "{d}");
+        // a starting checkpoint of another size is refused, naming the file
+        let other = TrainOptions {
+            init_from: Some(scratch.display().to_string()),
+            config: DitConfig::small(),
+            ..base.clone()
+        };
+        let e = train(&model, &set, &other, &root.join("c"), false, &mut |_| {})
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("config.json"), "{e}");
+        std::fs::remove_dir_all(&root).ok();
     }
 }
