@@ -255,7 +255,7 @@ mod tests {
     use super::*;
     use crate::generator::wbumi::model::{new_model, DitConfig};
     use crate::generator::wbumi::repr::BODY_DIM;
-    use candle_core::{DType, Device};
+    use candle_core::Device;
 
     #[test]
     fn the_sampler_computes_the_models_velocity_at_every_grid_time() {
@@ -297,21 +297,14 @@ mod tests {
                 .get(0)
                 .unwrap();
             let fast = sampler.velocity(&prep, &z.get(0).unwrap(), k).unwrap();
-            let scale = reference
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
-            let err = (fast - &reference)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .max_all()
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let max_abs = |t: &Tensor| -> f32 {
+                t.abs()
+                    .and_then(|a| a.max_all())
+                    .and_then(|m| m.to_scalar::<f32>())
+                    .unwrap()
+            };
+            let scale = max_abs(&reference);
+            let err = max_abs(&(fast - &reference).unwrap());
             assert!(
                 scale > 0.1,
                 "step {k}: the velocity is {scale}, nothing is tested"
@@ -322,6 +315,5 @@ mod tests {
             );
         }
         assert_eq!(sampler.steps(), steps);
-        let _ = DType::F32;
     }
 }
