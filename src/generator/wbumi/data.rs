@@ -107,6 +107,37 @@ pub fn encode_oracle(
         .collect()
 }
 
+/// Foot contact labels of consecutive ankle positions (world) at `fps`: ankle height < 0.08 m
+/// and speed < 0.1 m/s ([`crate::metrics::foot::contact_labels`]); `None` where they cannot
+/// be labelled (e.g. fewer than two frames).
+pub fn contact_rows(ankles: &[[Vector3<f64>; 2]], fps: f64) -> Option<Vec<[bool; 2]>> {
+    let side = |s: usize| {
+        let a: Vec<Vector3<f64>> = ankles.iter().map(|p| p[s]).collect();
+        crate::metrics::foot::contact_labels(&a, fps).ok()
+    };
+    let (l, r) = (side(0)?, side(1)?);
+    Some(l.into_iter().zip(r).map(|(a, b)| [a, b]).collect())
+}
+
+/// The ankle positions (world) of `frames` (FK), links `ankle_links` (left, right), and
+/// their contact labels at 30 Hz — how a generated or measured history is labelled (all
+/// false where the frames are too few to label).
+pub fn history_ankles_and_contacts(
+    model: &RobotModel,
+    ankle_links: [usize; 2],
+    frames: &[Configuration],
+) -> (Vec<[Vector3<f64>; 2]>, Vec<[bool; 2]>) {
+    let ankles: Vec<[Vector3<f64>; 2]> = frames
+        .iter()
+        .map(|q| {
+            let fk = model.forward_kinematics(q);
+            ankle_links.map(|l| fk.poses[l].translation.vector)
+        })
+        .collect();
+    let contacts = contact_rows(&ankles, FPS).unwrap_or_else(|| vec![[false; 2]; frames.len()]);
+    (ankles, contacts)
+}
+
 /// FK of a 30 Hz clip.
 pub fn clip_kinematics(model: &RobotModel, clip: &Motion) -> Option<ClipKinematics> {
     let hl = model.link_index(g1_frames::LEFT_HAND)?;
@@ -115,21 +146,16 @@ pub fn clip_kinematics(model: &RobotModel, clip: &Motion) -> Option<ClipKinemati
     let ar = model.link_index(g1_frames::RIGHT_ANKLE)?;
     let frames: Vec<Configuration> = (0..clip.len()).map(|k| clip.frame(k)).collect();
     let mut hands = Vec::with_capacity(frames.len());
-    let mut ankles: [Vec<Vector3<f64>>; 2] = [Vec::new(), Vec::new()];
+    let mut ankles = Vec::with_capacity(frames.len());
     for c in &frames {
         let fk = model.forward_kinematics(c);
         hands.push([fk.poses[hl], fk.poses[hr]]);
-        ankles[0].push(fk.poses[al].translation.vector);
-        ankles[1].push(fk.poses[ar].translation.vector);
+        ankles.push([
+            fk.poses[al].translation.vector,
+            fk.poses[ar].translation.vector,
+        ]);
     }
-    let l = crate::metrics::foot::contact_labels(&ankles[0], clip.fps).ok()?;
-    let r = crate::metrics::foot::contact_labels(&ankles[1], clip.fps).ok()?;
-    let contacts = l.into_iter().zip(r).map(|(a, b)| [a, b]).collect();
-    let ankles = ankles[0]
-        .iter()
-        .zip(&ankles[1])
-        .map(|(a, b)| [*a, *b])
-        .collect();
+    let contacts = contact_rows(&ankles, clip.fps)?;
     Some(ClipKinematics {
         frames,
         hands,
@@ -266,25 +292,9 @@ impl PairData {
         let h = history.len().min(HISTORY);
         let mut frames: Vec<Configuration> = history[..h].to_vec();
         frames.extend_from_slice(&k.frames[s2 + h..s2 + WINDOW]);
-        let mut ankles: [Vec<Vector3<f64>>; 2] = [Vec::new(), Vec::new()];
-        for q in &history[..h] {
-            let fk = model.forward_kinematics(q);
-            for (a, &link) in ankles.iter_mut().zip(&self.ankle_links) {
-                a.push(fk.poses[link].translation.vector);
-            }
-        }
-        let label = |side: usize| {
-            crate::metrics::foot::contact_labels(&ankles[side], FPS)
-                .unwrap_or_else(|_| vec![false; h])
-        };
-        let (l, r) = (label(0), label(1));
-        let mut contacts: Vec<[bool; 2]> = l.into_iter().zip(r).map(|(a, b)| [a, b]).collect();
+        let (mut ankle_rows, mut contacts) =
+            history_ankles_and_contacts(model, self.ankle_links, &history[..h]);
         contacts.extend_from_slice(&k.contacts[s2 + h..s2 + ALIGNED]);
-        let mut ankle_rows: Vec<[Vector3<f64>; 2]> = ankles[0]
-            .iter()
-            .zip(&ankles[1])
-            .map(|(a, b)| [*a, *b])
-            .collect();
         ankle_rows.extend_from_slice(&k.ankles[s2 + h..s2 + WINDOW]);
         let mut w = encode_window_parts(
             &frames,

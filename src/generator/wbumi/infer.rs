@@ -12,12 +12,14 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::data::{context_rows, encode_oracle, OracleMode, ALIGNED, CONTEXT};
+use super::data::{
+    context_rows, encode_oracle, history_ankles_and_contacts, OracleMode, ALIGNED, CONTEXT,
+};
 use super::repr::{decode_body, encode_body, encode_ee, Anchor, BODY_DIM};
 use super::sampler::Sampler;
 use super::train::{history_mask, load, Checkpoint};
 use crate::generator::{
-    EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, FPS, HISTORY, LOOK_AHEAD,
+    EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, HISTORY, LOOK_AHEAD,
     PRIMITIVE, PRIMITIVES_PER_REPLAN,
 };
 use crate::robot::{g1_frames, Configuration, RobotModel};
@@ -113,19 +115,7 @@ impl WbumiGenerator {
         let dev = Device::Cpu;
         let anchor = Anchor::of(&history[0].base);
         // history contacts from FK (ankle height and speed at 30 Hz)
-        let mut ankle: [Vec<Vector3<f64>>; 2] = [Vec::new(), Vec::new()];
-        for c in history {
-            let fk = self.robot.forward_kinematics(c);
-            for s in 0..2 {
-                ankle[s].push(fk.poses[self.ankles[s]].translation.vector);
-            }
-        }
-        let lab = |s: usize| {
-            crate::metrics::foot::contact_labels(&ankle[s], FPS)
-                .unwrap_or_else(|_| vec![false; history.len()])
-        };
-        let (l, r) = (lab(0), lab(1));
-        let contacts: Vec<[bool; 2]> = l.into_iter().zip(r).map(|(a, b)| [a, b]).collect();
+        let (_, contacts) = history_ankles_and_contacts(&self.robot, self.ankles, history);
         let body = encode_body(history, &contacts, None, &anchor);
         let hands: Vec<[Isometry3<f64>; 2]> = ee.iter().map(|e| [e.left, e.right]).collect();
         let ee_all = encode_ee(&hands, &hands[0], None, &anchor);
