@@ -6,7 +6,9 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use wbumi::bench::physics;
-use wbumi::control::{make_tracker, GravityFeedForward, Tracker, TrackerKind};
+use wbumi::control::{
+    make_tracker, BalanceGains, BalanceTracker, GravityFeedForward, Tracker, TrackerKind,
+};
 use wbumi::motion::read_motion;
 use wbumi::robot::{self, ActuatorTable, RobotModel};
 use wbumi::sim::episode::{self, EpisodeOptions, EpisodeSummary};
@@ -285,6 +287,10 @@ enum Cmd {
         /// Physics preset.
         #[arg(long, default_value = "accurate")]
         physics: String,
+        /// Gains of the balance tracker (a TOML file of `BalanceGains` fields; the ones it
+        /// leaves out keep their defaults).
+        #[arg(long)]
+        balance_gains: Option<PathBuf>,
         /// Print JSON lines.
         #[arg(long)]
         json: bool,
@@ -1338,19 +1344,72 @@ fn main() -> Result<()> {
             trackers,
             seconds,
             physics,
+            balance_gains,
             json,
         } => {
+            use rayon::prelude::*;
             let (model, table) = load_default()?;
             let cfg = SimConfig::preset(&physics)
                 .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
+            let gains = match &balance_gains {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path)
+                        .with_context(|| format!("reading {}", path.display()))?;
+                    toml::from_str::<BalanceGains>(&text)
+                        .with_context(|| format!("{}: not balance gains", path.display()))?
+                }
+                None => BalanceGains::default(),
+            };
             let mut files = Vec::new();
             for p in motion {
                 collect_clips(&p, &mut files)?;
             }
             files.sort();
+            // clips run in parallel (each on its own; the output keeps the file order)
+            // (tracker index, clip name, seconds of clip, summary) per tracker of one clip
+            type ClipRuns = Vec<(usize, String, f64, EpisodeSummary)>;
+            let rows: Vec<Result<ClipRuns>> = files
+                .par_iter()
+                .map(|f| {
+                    let clip = match read_motion(f, Some(fps)) {
+                        Ok(c) => c,
+                        Err(e) => {
+                            eprintln!("skipped {}: {e}", f.display());
+                            return Ok(Vec::new());
+                        }
+                    };
+                    let opts = EpisodeOptions {
+                        seconds: seconds.unwrap_or(f64::INFINITY),
+                        ..Default::default()
+                    };
+                    let mut out = Vec::new();
+                    for (ti, kind) in trackers.iter().enumerate() {
+                        let mut tracker: Box<dyn Tracker> = match kind {
+                            TrackerKind::Balance => {
+                                let mut b = BalanceTracker::new(&model, &table, 0.02)?;
+                                b.gains = gains.clone();
+                                Box::new(b)
+                            }
+                            _ => make_tracker(
+                                *kind,
+                                &model,
+                                &table,
+                                GravityFeedForward::Stance,
+                                0.02,
+                            )?,
+                        };
+                        let (s, _) =
+                            episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
+                        out.push((ti, clip.name.clone(), clip.duration().min(opts.seconds), s));
+                    }
+                    Ok(out)
+                })
+                .collect();
             let mut falls = vec![0usize; trackers.len()];
             let mut ran = vec![0usize; trackers.len()];
             let mut us_per_tick = vec![0.0f64; trackers.len()];
+            let mut played = vec![0.0f64; trackers.len()];
+            let mut total = vec![0.0f64; trackers.len()];
             if !json {
                 println!(
                     "{:<34} {:<8} {:>6} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}",
@@ -1365,38 +1424,25 @@ fn main() -> Result<()> {
                     "us/tick"
                 );
             }
-            for f in &files {
-                let clip = match read_motion(f, Some(fps)) {
-                    Ok(c) => c,
-                    Err(e) => {
-                        eprintln!("skipped {}: {e}", f.display());
-                        continue;
-                    }
-                };
-                for (ti, kind) in trackers.iter().enumerate() {
-                    let mut tracker =
-                        make_tracker(*kind, &model, &table, GravityFeedForward::Stance, 0.02)?;
-                    let opts = EpisodeOptions {
-                        seconds: seconds.unwrap_or(f64::INFINITY),
-                        ..Default::default()
-                    };
-                    let (s, _) =
-                        episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
+            for row in rows {
+                for (ti, name, duration, s) in row? {
                     ran[ti] += 1;
                     falls[ti] += s.fell as usize;
                     us_per_tick[ti] += s.tracker_us_per_tick;
+                    total[ti] += duration;
+                    played[ti] += s.fall_time_s.unwrap_or(duration).min(duration);
                     if json {
-                        println!("{}", serde_json::json!({"clip": clip.name, "summary": s}));
+                        println!("{}", serde_json::json!({"clip": name, "summary": s}));
                     } else {
                         println!(
                             "{:<34} {:<8} {:>6} {:>8} {:>8.2} {:>9.2} {:>8.3} {:>8.3} {:>8.0}",
-                            clip.name.chars().take(34).collect::<String>(),
+                            name.chars().take(34).collect::<String>(),
                             s.tracker,
                             s.fell,
                             s.fall_time_s
                                 .map(|t| format!("{t:.2}"))
                                 .unwrap_or_else(|| "-".into()),
-                            clip.duration().min(opts.seconds),
+                            duration,
                             s.mpjpe_root_relative_cm,
                             s.joint_rms_rad,
                             s.mean_torque_ratio,
@@ -1413,11 +1459,12 @@ fn main() -> Result<()> {
                 );
                 for (ti, kind) in trackers.iter().enumerate() {
                     println!(
-                        "  {:<8} {}/{} fell ({:.0}%), {:.0} us per control tick",
+                        "  {:<8} {}/{} fell ({:.0}%), {:.0}% of clip time played, {:.0} us per control tick",
                         format!("{kind:?}").to_lowercase(),
                         falls[ti],
                         ran[ti],
                         100.0 * falls[ti] as f64 / ran[ti].max(1) as f64,
+                        100.0 * played[ti] / total[ti].max(1e-9),
                         us_per_tick[ti] / ran[ti].max(1) as f64
                     );
                 }

@@ -320,18 +320,19 @@ fn balance_tracker_takes_the_first_step_of_a_walk() {
 }
 
 #[test]
-fn a_com_lead_limit_lets_a_synthesized_turn_play_through() {
-    // the balance tracker's optional limit on how far the IK's CoM target may lead the
-    // measured CoM: off by default (it costs dynamic clips); with it this 16 s turn in place
-    // plays through, where the default gains fall at 7.7 s
+fn the_look_ahead_com_plan_lets_a_synthesized_turn_play_through() {
+    // a 16 s turn in place: with the CoM planned along the reference ahead (its pendulum
+    // ZMP inside the soles) the balance tracker plays it through; the same gains without a
+    // look-ahead (the reference's CoM and its pendulum ZMP, whose weight transfers end at
+    // the sole's edge) fall (at 6.4 s)
     use wbumi::control::BalanceTracker;
     let (model, table) = load_g1().unwrap();
     let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
     let clip = synth.clip(3, 26).unwrap();
     assert_eq!(clip.category.as_deref(), Some("carry_turn"));
-    let run = |lead: Option<f64>| {
+    let run = |look_ahead_s: f64| {
         let mut tracker = BalanceTracker::new(&model, &table, 0.02).unwrap();
-        tracker.gains.max_com_lead_m = lead;
+        tracker.gains.look_ahead_s = look_ahead_s;
         let opts = EpisodeOptions {
             seconds: f64::INFINITY,
             ..Default::default()
@@ -347,12 +348,15 @@ fn a_com_lead_limit_lets_a_synthesized_turn_play_through() {
         .unwrap()
         .0
     };
-    let default = run(None);
-    let limited = run(Some(0.035));
-    assert!(default.fell, "default gains: {default:?}");
+    let planned = run(BalanceTracker::new(&model, &table, 0.02)
+        .unwrap()
+        .gains
+        .look_ahead_s);
+    let unplanned = run(0.0);
     assert!(
-        !limited.fell && limited.max_torque_ratio <= 1.0 + 1e-12,
-        "with the lead limit: fell at {:?}",
-        limited.fall_time_s
+        !planned.fell && planned.max_torque_ratio <= 1.0 + 1e-12,
+        "with the look-ahead: fell at {:?}",
+        planned.fall_time_s
     );
+    assert!(unplanned.fell, "without a look-ahead: {unplanned:?}");
 }

@@ -9,20 +9,24 @@
 //! 2. **Anchoring**: the reference is moved (x, y, yaw) so that its stance soles sit on the
 //!    planted ones, each weighted by the load it carried at the last tick, so the anchor
 //!    passes from one foot to the other with the weight.
-//! 3. **DCM feedback on the CoM command**: with `ξ = c + ċ/ω`, `ω = √(g / c_z)`, the IK's CoM
-//!    target is `c_ref − k_dcm (ξ − c_ref)` (horizontal, clamped), optionally kept within
-//!    [`BalanceGains::max_com_lead_m`] of the measured CoM.
-//! 4. **Desired ZMP**: the linear inverted pendulum's ZMP of the reference,
-//!    `p_ref = c_ref − c̈_ref/ω²` (the CoP that starts and stops the reference's CoM motion),
-//!    plus `k_zmp (ξ − c_ref)`; it is split between the planted soles ([`distribute_zmp`]).
-//! 5. **Foot force difference control** (double support): the planted soles' height targets
+//! 3. **CoM plan**: when the caller shows the reference ahead ([`Tracker::look_ahead`]: replay
+//!    and the closed loop do), the CoM to follow is planned so that its pendulum ZMP stays
+//!    inside the support polygon of the reference's soles over the next
+//!    [`BalanceGains::look_ahead_s`] ([`super::preview`]): `c_ref`, `ξ_ref` and `p_ref` are the
+//!    plan's CoM, DCM and ZMP. Without a look-ahead they are the reference's CoM (twice) and
+//!    its pendulum ZMP `c_ref − c̈_ref/ω²`.
+//! 4. **DCM feedback on the CoM command**: with `ξ = c + ċ/ω`, `ω = √(g / c_z)`, the IK's CoM
+//!    target is `c_ref − k_dcm (ξ − ξ_ref)` (horizontal, clamped).
+//! 5. **Desired ZMP**: `p_ref + k_zmp (ξ − ξ_ref)`, split between the planted soles
+//!    ([`distribute_zmp`]).
+//! 6. **Foot force difference control** (double support): the planted soles' height targets
 //!    are offset (one pressed, the other lifted) until the measured normal forces split the
 //!    weight as planned in (4).
-//! 6. **Attitude feedback**: the commanded pelvis orientation over-rotates the reference by
+//! 7. **Attitude feedback**: the commanded pelvis orientation over-rotates the reference by
 //!    `k_tilt` times the measured roll/pitch error.
-//! 7. **IK**: joint targets that realize (3), (5) and (6), swing soles where the anchored
+//! 8. **IK**: joint targets that realize (4), (6) and (7), swing soles where the anchored
 //!    reference puts them, and the upper body on the reference (a stiff posture task).
-//! 8. **Feed-forward**: the joint torques that make each planted sole carry its share of the
+//! 9. **Feed-forward**: the joint torques that make each planted sole carry its share of the
 //!    weight at its centre of pressure ([`loaded_stance_torques`]), at the measured
 //!    configuration.
 //!
@@ -34,23 +38,20 @@
 use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
 use super::pd::{loaded_stance_torques, SoleLoad};
+use super::preview::{support_zmp, ComPlanner};
 use super::{JointCommand, MeasuredState, Reference, Tracker};
 use crate::generator::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
 
-/// Gains and thresholds of the balancing tracker.
+/// Gains and thresholds of the balancing tracker (a TOML table of them may leave any out:
+/// the missing ones take their defaults; unknown names are refused).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct BalanceGains {
     /// DCM feedback gain on the IK's CoM target (dimensionless).
     pub k_dcm: f64,
     /// Largest CoM correction (m).
     pub max_com_shift_m: f64,
-    /// If set, the IK's CoM target stays within this distance (m) of the measured CoM.
-    /// Off by default: 0.035 lets synthesized walks play 53 % of their time instead of 36 %
-    /// (3 of 17 through), but dynamic clips fall sooner and closed-loop tracking lags (see
-    /// the tracker issue's notes).
-    #[serde(default)]
-    pub max_com_lead_m: Option<f64>,
     /// Pelvis attitude feedback gain (dimensionless).
     pub k_tilt: f64,
     /// Largest attitude correction (rad).
@@ -65,8 +66,10 @@ pub struct BalanceGains {
     pub touchdown_height_m: f64,
     /// IK iterations per control tick.
     pub ik_iterations: usize,
-    /// ZMP feedback gain: the desired ZMP is the reference's plus `k_zmp (ξ − c_ref)`; above
-    /// 1 it pushes the DCM back towards the reference (1 only holds it where it is).
+    /// ZMP feedback gain: the desired ZMP is the planned one plus `k_zmp (ξ − ξ_ref)`; above 1
+    /// the ZMP alone pushes the DCM back to the plan; below 1 the CoM command's DCM feedback
+    /// (`k_dcm`) does the rest (0.8 with the look-ahead plan: 8 of 31 held-out synthesized
+    /// walks fall, 13 with 1.3 at the same swing damping).
     pub k_zmp: f64,
     /// The desired ZMP and every sole's centre of pressure stay this far (m) inside the
     /// sole's contact rectangle ([`SOLE_HALF_LENGTH_M`] x [`SOLE_HALF_WIDTH_M`]).
@@ -79,8 +82,19 @@ pub struct BalanceGains {
     pub force_decay_s: f64,
     /// Largest sole height offset (m).
     pub max_force_dz_m: f64,
-    /// PD gains of a swing leg, as a fraction of the actuator table's.
+    /// Proportional gains of a swing leg, as a fraction of the actuator table's.
     pub swing_gain_scale: f64,
+    /// Derivative gains of a swing leg, as a fraction of the actuator table's (full damping
+    /// with half stiffness: a swing foot at half damping overshot its landing spot by up to
+    /// 10 cm).
+    pub swing_damping_scale: f64,
+    /// How far ahead (s) the CoM planner looks along the reference when the caller shows
+    /// it ([`Tracker::look_ahead`]); 0 turns the planner off.
+    pub look_ahead_s: f64,
+    /// Spacing (s) of the look-ahead samples.
+    pub look_ahead_spacing_s: f64,
+    /// The planned ZMP stays this far (m) inside the soles' contact rectangles.
+    pub plan_margin_m: f64,
 }
 
 /// Half length (m) of the G1 sole's contact rectangle about the sole frame (x, forward).
@@ -93,20 +107,23 @@ impl Default for BalanceGains {
         Self {
             k_dcm: 0.5,
             max_com_shift_m: 0.05,
-            max_com_lead_m: None,
             k_tilt: 0.5,
             max_tilt_rad: 0.2,
             contact_height_m: 0.05,
             contact_speed_m_s: 0.2,
             touchdown_height_m: 0.01,
             ik_iterations: 2,
-            k_zmp: 1.3,
+            k_zmp: 0.8,
             cop_margin_m: 0.005,
             ref_filter_s: 0.05,
             k_force: 1e-3,
             force_decay_s: 0.5,
             max_force_dz_m: 0.03,
             swing_gain_scale: 0.5,
+            swing_damping_scale: 1.0,
+            look_ahead_s: 1.6,
+            look_ahead_spacing_s: 0.05,
+            plan_margin_m: 0.015,
         }
     }
 }
@@ -140,6 +157,25 @@ pub struct BalanceTracker {
     prev_share: [f64; 2],
     /// Planar map from the reference's world to the measured one (x, y, yaw).
     anchor: Isometry3<f64>,
+    /// The look-ahead CoM plan (reference frame).
+    planner: ComPlanner,
+    /// The reference ahead, as last shown ([`Tracker::look_ahead`]); taken by `command`.
+    ahead: Vec<AheadSample>,
+    /// Whether `ahead` was shown for this tick.
+    ahead_fresh: bool,
+}
+
+/// One look-ahead sample of the reference (its world frame).
+#[derive(Debug, Clone)]
+struct AheadSample {
+    /// Absolute time (s).
+    time: f64,
+    /// The reference configuration it was computed from (to reuse it while unchanged).
+    config: Configuration,
+    /// Horizontal CoM.
+    com: Vector2<f64>,
+    /// Sole poses (left, right).
+    soles: [Isometry3<f64>; 2],
 }
 
 /// The dofs on the chain from the root to `link`, root first.
@@ -224,6 +260,9 @@ impl BalanceTracker {
                 chain_dofs(model, find(g1_frames::RIGHT_SOLE)),
             ],
             anchor: Isometry3::identity(),
+            planner: ComPlanner::default(),
+            ahead: Vec::new(),
+            ahead_fresh: false,
             model: model.clone(),
         })
     }
@@ -331,7 +370,40 @@ impl Tracker for BalanceTracker {
         &self.effort
     }
 
+    fn look_ahead(&mut self, now: f64, reference_at: &dyn Fn(f64) -> Reference) {
+        let h = self.gains.look_ahead_spacing_s;
+        if self.gains.look_ahead_s <= 0.0 || h <= 0.0 {
+            return;
+        }
+        let n = (self.gains.look_ahead_s / h).ceil() as usize;
+        // samples on a fixed time grid, so that a sample computed at an earlier tick is
+        // reused while the reference at its time is unchanged
+        let first = (now / h).floor() as i64 + 1;
+        let old = std::mem::take(&mut self.ahead);
+        for k in 0..n as i64 {
+            let time = (first + k) as f64 * h;
+            let r = reference_at(time);
+            if let Some(s) = old
+                .iter()
+                .find(|s| (s.time - time).abs() < 1e-9 && s.config == r.config)
+            {
+                self.ahead.push(s.clone());
+                continue;
+            }
+            let fk = self.model.forward_kinematics(&r.config);
+            let com = self.model.center_of_mass(&fk).xy();
+            self.ahead.push(AheadSample {
+                time,
+                com,
+                soles: self.soles.map(|l| fk.poses[l]),
+                config: r.config,
+            });
+        }
+        self.ahead_fresh = true;
+    }
+
     fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand {
+        let look_ahead = std::mem::take(&mut self.ahead_fresh);
         let model = &self.model;
         let g = self.gains.clone();
         let fk_ref = model.forward_kinematics(&reference.config);
@@ -351,6 +423,7 @@ impl Tracker for BalanceTracker {
             .update(&com_ref_raw, self.control_dt, g.ref_filter_s);
         if stance.is_empty() {
             self.planted = [None, None];
+            self.planner.reset();
             return self.fallback(reference);
         }
         for s in 0..2 {
@@ -397,29 +470,63 @@ impl Tracker for BalanceTracker {
         let com_vel = &jc * nalgebra::DVector::from_vec(v);
         let omega = (self.gravity / com.z.max(0.3)).sqrt();
         let xi = com.xy() + com_vel.fixed_rows::<2>(0) / omega;
-        let com_ref = (anchor * nalgebra::Point3::from(com_ref_raw)).coords.xy();
-        // the reference DCM is the reference CoM: its velocity term would make the command
-        // lead the reference, which the unloaded sole of a weight transfer pays for
-        let xi_ref = com_ref;
+        let to_measured =
+            |p: Vector2<f64>| (anchor * nalgebra::Point3::new(p.x, p.y, 0.0)).coords.xy();
+        // the CoM path to follow and the ZMP that moves the CoM along it: with a look-ahead,
+        // the planned CoM whose pendulum ZMP stays inside the support region (see
+        // `preview`); without, the reference's CoM and its pendulum ZMP
+        let (com_ref, xi_ref, zmp_ref) = if look_ahead {
+            let now = measured.time;
+            let mut samples = Vec::with_capacity(self.ahead.len() + 1);
+            let stance_soles: Vec<Isometry3<f64>> = stance
+                .iter()
+                .map(|&s| fk_ref.poses[self.soles[s]])
+                .collect();
+            samples.push((
+                0.0,
+                support_zmp(com_ref_raw.xy(), &stance_soles, g.plan_margin_m),
+            ));
+            let mut prev: ([Isometry3<f64>; 2], f64) =
+                ([0, 1].map(|s| fk_ref.poses[self.soles[s]]), now);
+            for a in &self.ahead {
+                let dt = (a.time - prev.1).max(1e-6);
+                let down: Vec<Isometry3<f64>> = (0..2)
+                    .filter(|&s| {
+                        let p = a.soles[s].translation.vector;
+                        let speed = (p - prev.0[s].translation.vector).norm() / dt;
+                        p.z < g.contact_height_m && speed < g.contact_speed_m_s
+                    })
+                    .map(|s| a.soles[s])
+                    .collect();
+                samples.push((a.time - now, support_zmp(a.com, &down, g.plan_margin_m)));
+                prev = (a.soles, a.time);
+            }
+            let plan = self.planner.step(&samples, omega, self.control_dt);
+            (
+                to_measured(plan.com),
+                to_measured(plan.dcm),
+                to_measured(plan.zmp),
+            )
+        } else {
+            self.planner.reset();
+            let com_ref = to_measured(com_ref_raw.xy());
+            (
+                com_ref,
+                // the reference DCM is the reference CoM: its velocity term would make the
+                // command lead the reference, which the unloaded sole of a weight transfer
+                // pays for
+                com_ref,
+                com_ref - (anchor.rotation * self.ref_com.acc).xy() / (omega * omega),
+            )
+        };
         // (1) kinematic CoM command: the reference CoM pulled against the divergence
         let mut shift = -(xi - xi_ref) * g.k_dcm;
         if shift.norm() > g.max_com_shift_m {
             shift *= g.max_com_shift_m / shift.norm();
         }
-        let mut com_cmd = com_ref + shift;
-        // ... optionally never far ahead of the measured CoM: the IK realizes the target by
-        // moving its pelvis, and a pelvis far ahead of the real one makes the legs' targets
-        // kick an unloaded sole off its spot and put a swing sole down off target
-        if let Some(max_lead) = g.max_com_lead_m {
-            let lead = com_cmd - com.xy();
-            if lead.norm() > max_lead {
-                com_cmd = com.xy() + lead * (max_lead / lead.norm());
-            }
-        }
-        // (2) desired ZMP: the linear-inverted-pendulum ZMP of the reference,
-        // p = c - c''/omega^2 (the CoP that accelerates and stops the CoM as the reference
-        // does), plus the DCM feedback p += k_zmp (xi - xi_ref)
-        let zmp_ref = com_ref - (anchor.rotation * self.ref_com.acc).xy() / (omega * omega);
+        let com_cmd = com_ref + shift;
+        // (2) desired ZMP: the planned one (or the reference's pendulum ZMP), plus the DCM
+        // feedback p += k_zmp (xi - xi_ref)
         let zmp = zmp_ref + (xi - xi_ref) * g.k_zmp;
         let loaded: Vec<usize> = (0..2).filter(|&s| self.planted[s].is_some()).collect();
         let stance_poses: Vec<(usize, Isometry3<f64>)> = loaded
@@ -491,15 +598,16 @@ impl Tracker for BalanceTracker {
             .map(|(t, e)| t.clamp(-e, *e))
             .collect();
         self.prev_cmd = Some(q_cmd.clone());
-        // a swing leg is made compliant: its joint targets come from the IK's pelvis, which
-        // the robot has not reached yet, and a stiff leg lands hard and off target
+        // a swing leg is made compliant (damping kept): its joint targets come from the IK's
+        // pelvis, which the robot has not reached yet, and a stiff leg lands hard and off
+        // target
         let mut kp = self.kp.clone();
         let mut kd = self.kd.clone();
         for s in 0..2 {
             if self.planted[s].is_none() {
                 for &d in &self.leg_dofs[s] {
                     kp[d] *= g.swing_gain_scale;
-                    kd[d] *= g.swing_gain_scale;
+                    kd[d] *= g.swing_damping_scale;
                 }
             }
         }
@@ -550,6 +658,56 @@ mod tests {
             }
             assert!(c.tau_ff.iter().zip(tr.effort()).all(|(t, e)| t.abs() <= *e));
         }
+    }
+
+    #[test]
+    fn look_ahead_samples_are_reused_only_while_the_reference_is_unchanged() {
+        // one tracker keeps its look-ahead samples from tick to tick, the other recomputes
+        // them every tick: over a reference that moves (and is replaced halfway, as a
+        // closed-loop merge does) both command the same, bit for bit
+        let (model, table) = load_g1().unwrap();
+        let stand = standing_configuration(&model, &table);
+        let ls = model.dof_index("left_shoulder_pitch_joint").unwrap();
+        let lh = model.dof_index("left_hip_roll_joint").unwrap();
+        let reference_at = |t: f64, replaced: bool| {
+            let mut c = stand.clone();
+            c.q[ls] = -0.6 * (0.7 * t).sin();
+            c.base.translation.vector.y += 0.03 * (1.3 * t).sin();
+            if replaced {
+                c.q[lh] += 0.05 * t;
+            }
+            Reference {
+                config: c,
+                qd: vec![0.0; model.ndof()],
+            }
+        };
+        let mut cached = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        let mut fresh = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        let mut reused = 0;
+        for k in 0..60 {
+            let t = k as f64 * 0.02;
+            let replaced = k >= 30;
+            let m = MeasuredState {
+                time: t,
+                config: stand.clone(),
+                base_lin_vel: Vector3::zeros(),
+                base_ang_vel: Vector3::zeros(),
+                qd: vec![0.0; model.ndof()],
+                feet: Default::default(),
+            };
+            let before: Vec<f64> = cached.ahead.iter().map(|s| s.time).collect();
+            cached.look_ahead(t, &|s| reference_at(s, replaced));
+            reused += cached
+                .ahead
+                .iter()
+                .filter(|s| before.contains(&s.time))
+                .count();
+            fresh.ahead.clear();
+            fresh.look_ahead(t, &|s| reference_at(s, replaced));
+            let r = reference_at(t, replaced);
+            assert_eq!(cached.command(&r, &m), fresh.command(&r, &m), "tick {k}");
+        }
+        assert!(reused > 0, "the cache was never used");
     }
 
     fn sole_pose(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {

@@ -4,6 +4,7 @@
 
 pub mod balance;
 pub mod pd;
+pub mod preview;
 
 pub use balance::{BalanceGains, BalanceTracker};
 pub use pd::{pd_law_torque, quasi_static_torques, GravityFeedForward, PdTracker};
@@ -61,6 +62,10 @@ pub trait Tracker {
     fn name(&self) -> &str;
     /// The command for this tick.
     fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand;
+    /// Shows the tracker the reference ahead before this tick's [`Tracker::command`]:
+    /// `reference_at(t)` is the reference at time `t ≥ now` (s). Trackers that plan ahead
+    /// sample it; the default ignores it (as does a tracker never shown one).
+    fn look_ahead(&mut self, _now: f64, _reference_at: &dyn Fn(f64) -> Reference) {}
     /// Effort limit per dof (N·m), for torque reports.
     fn effort(&self) -> &[f64];
 }

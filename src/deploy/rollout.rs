@@ -506,6 +506,13 @@ fn rollout_inner(
         if !reference.config.q.iter().all(|v| v.is_finite()) {
             return Err(format!("non-finite reference at t = {t:.2} s"));
         }
+        // the tracker may look ahead along what is already generated (the deployment's
+        // reference buffer); the direct-EE IK has no future
+        match direct {
+            Some(_) => {}
+            None if replay => tracker.look_ahead(t, &clip_frame),
+            None => tracker.look_ahead(t, &|s| stream.sample(s)),
+        }
         let cmd: JointCommand = tracker.command(&reference, &measured);
 
         // metrics of this tick (ground truth from the simulator: the observer, not the robot)

@@ -262,6 +262,7 @@ pub fn run_episode_observed(
         mpjpe_sum += frame_mpjpe_root_relative_cm(model, &measured.config, &r.config);
         mpjpe_n += 1;
         let t_cmd = Instant::now();
+        tracker.look_ahead(t, reference);
         let cmd = tracker.command(&r, &measured);
         tracker_s += t_cmd.elapsed().as_secs_f64();
         tracker_ticks += 1;
