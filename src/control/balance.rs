@@ -478,9 +478,22 @@ impl Tracker for BalanceTracker {
         let (com_ref, xi_ref, zmp_ref) = if look_ahead {
             let now = measured.time;
             let mut samples = Vec::with_capacity(self.ahead.len() + 1);
+            // a sole planted now stands where it was planted (not where the reference put
+            // it) until the look-ahead lifts it: the plan uses the actual foothold, in the
+            // reference's frame
+            let to_reference = anchor.inverse();
+            let planted_ref = self.planted.map(|p| p.map(|p| to_reference * p));
+            let mut held = [0, 1].map(|s| planted_ref[s].is_some() && stance.contains(&s));
+            let support = |s: usize, ref_pose: &Isometry3<f64>, held: &[bool; 2]| {
+                if held[s] {
+                    planted_ref[s].unwrap_or(*ref_pose)
+                } else {
+                    *ref_pose
+                }
+            };
             let stance_soles: Vec<Isometry3<f64>> = stance
                 .iter()
-                .map(|&s| fk_ref.poses[self.soles[s]])
+                .map(|&s| support(s, &fk_ref.poses[self.soles[s]], &held))
                 .collect();
             samples.push((
                 0.0,
@@ -490,15 +503,19 @@ impl Tracker for BalanceTracker {
                 ([0, 1].map(|s| fk_ref.poses[self.soles[s]]), now);
             for a in &self.ahead {
                 let dt = (a.time - prev.1).max(1e-6);
-                let down: Vec<Isometry3<f64>> = (0..2)
-                    .filter(|&s| {
-                        let p = a.soles[s].translation.vector;
-                        let speed = (p - prev.0[s].translation.vector).norm() / dt;
-                        p.z < g.contact_height_m && speed < g.contact_speed_m_s
-                    })
-                    .map(|s| a.soles[s])
+                let down = [0, 1].map(|s| {
+                    let p = a.soles[s].translation.vector;
+                    let speed = (p - prev.0[s].translation.vector).norm() / dt;
+                    p.z < g.contact_height_m && speed < g.contact_speed_m_s
+                });
+                for s in 0..2 {
+                    held[s] &= down[s];
+                }
+                let soles: Vec<Isometry3<f64>> = (0..2)
+                    .filter(|&s| down[s])
+                    .map(|s| support(s, &a.soles[s], &held))
                     .collect();
-                samples.push((a.time - now, support_zmp(a.com, &down, g.plan_margin_m)));
+                samples.push((a.time - now, support_zmp(a.com, &soles, g.plan_margin_m)));
                 prev = (a.soles, a.time);
             }
             let plan = self.planner.step(&samples, omega, self.control_dt);
