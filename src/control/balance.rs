@@ -727,6 +727,21 @@ mod tests {
         assert!(reused > 0, "the cache was never used");
     }
 
+    #[test]
+    fn a_gains_file_may_leave_gains_out_but_not_misspell_them() {
+        let g: BalanceGains = toml::from_str("k_zmp = 1.1\nlook_ahead_s = 0.0\n").unwrap();
+        let want = BalanceGains {
+            k_zmp: 1.1,
+            look_ahead_s: 0.0,
+            ..BalanceGains::default()
+        };
+        assert_eq!(g, want);
+        let e = toml::from_str::<BalanceGains>("k_zmpp = 1.1\n").unwrap_err();
+        assert!(e.to_string().contains("k_zmpp"), "{e}");
+        let e = toml::from_str::<BalanceGains>("k_zmp = \"high\"\n").unwrap_err();
+        assert!(e.to_string().contains("k_zmp"), "{e}");
+    }
+
     fn sole_pose(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
         Isometry3::from_parts(
             nalgebra::Translation3::new(x, y, 0.0),
