@@ -68,8 +68,8 @@ pub struct BalanceGains {
     pub ik_iterations: usize,
     /// ZMP feedback gain: the desired ZMP is the planned one plus `k_zmp (ξ − ξ_ref)`; above 1
     /// the ZMP alone pushes the DCM back to the plan; below 1 the CoM command's DCM feedback
-    /// (`k_dcm`) does the rest (0.8 with the look-ahead plan: 8 of 31 held-out synthesized
-    /// walks fall, 13 with 1.3 at the same swing damping).
+    /// (`k_dcm`) does the rest (with the look-ahead plan, 0.8: 9 of 31 held-out synthesized
+    /// walks fall, 1.3: 22).
     pub k_zmp: f64,
     /// The desired ZMP and every sole's centre of pressure stay this far (m) inside the
     /// sole's contact rectangle ([`SOLE_HALF_LENGTH_M`] x [`SOLE_HALF_WIDTH_M`]).
