@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand};
 
 use wbumi::bench::physics;
 use wbumi::control::{
-    make_tracker, BalanceGains, BalanceTracker, GravityFeedForward, Tracker, TrackerKind,
+    make_tracker, make_tracker_with_gains, BalanceGains, GravityFeedForward, Tracker, TrackerKind,
 };
 use wbumi::motion::read_motion;
 use wbumi::robot::{self, ActuatorTable, RobotModel};
@@ -1384,20 +1384,14 @@ fn main() -> Result<()> {
                     };
                     let mut out = Vec::new();
                     for (ti, kind) in trackers.iter().enumerate() {
-                        let mut tracker: Box<dyn Tracker> = match kind {
-                            TrackerKind::Balance => {
-                                let mut b = BalanceTracker::new(&model, &table, 0.02)?;
-                                b.gains = gains.clone();
-                                Box::new(b)
-                            }
-                            _ => make_tracker(
-                                *kind,
-                                &model,
-                                &table,
-                                GravityFeedForward::Stance,
-                                0.02,
-                            )?,
-                        };
+                        let mut tracker = make_tracker_with_gains(
+                            *kind,
+                            &model,
+                            &table,
+                            GravityFeedForward::Stance,
+                            0.02,
+                            &gains,
+                        )?;
                         let (s, _) =
                             episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
                         out.push((ti, clip.name.clone(), clip.duration().min(opts.seconds), s));

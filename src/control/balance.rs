@@ -379,15 +379,14 @@ impl Tracker for BalanceTracker {
         // samples on a fixed time grid, so that a sample computed at an earlier tick is
         // reused while the reference at its time is unchanged
         let first = (now / h).floor() as i64 + 1;
-        let old = std::mem::take(&mut self.ahead);
+        // the old samples are in time order too: walk them alongside, moving the kept ones
+        let mut old = std::mem::take(&mut self.ahead).into_iter().peekable();
         for k in 0..n as i64 {
             let time = (first + k) as f64 * h;
             let r = reference_at(time);
-            if let Some(s) = old
-                .iter()
-                .find(|s| (s.time - time).abs() < 1e-9 && s.config == r.config)
-            {
-                self.ahead.push(s.clone());
+            while old.next_if(|s| s.time < time - 1e-9).is_some() {}
+            if let Some(s) = old.next_if(|s| (s.time - time).abs() < 1e-9 && s.config == r.config) {
+                self.ahead.push(s);
                 continue;
             }
             let fk = self.model.forward_kinematics(&r.config);
@@ -484,13 +483,11 @@ impl Tracker for BalanceTracker {
             let to_reference = anchor.inverse();
             let planted_ref = self.planted.map(|p| p.map(|p| to_reference * p));
             let mut held = [0, 1].map(|s| planted_ref[s].is_some() && stance.contains(&s));
-            let support = |s: usize, ref_pose: &Isometry3<f64>, held: &[bool; 2]| {
-                if held[s] {
-                    planted_ref[s].unwrap_or(*ref_pose)
-                } else {
-                    *ref_pose
-                }
-            };
+            let support =
+                |s: usize, ref_pose: &Isometry3<f64>, held: &[bool; 2]| match planted_ref[s] {
+                    Some(p) if held[s] => p,
+                    _ => *ref_pose,
+                };
             let stance_soles: Vec<Isometry3<f64>> = stance
                 .iter()
                 .map(|&s| support(s, &fk_ref.poses[self.soles[s]], &held))

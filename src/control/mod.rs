@@ -82,7 +82,8 @@ pub enum TrackerKind {
     Balance,
 }
 
-/// Builds a tracker of `kind` for `model` at control period `control_dt`.
+/// Builds a tracker of `kind` for `model` at control period `control_dt` (the balance
+/// tracker with its default gains).
 pub fn make_tracker(
     kind: TrackerKind,
     model: &crate::robot::RobotModel,
@@ -90,8 +91,31 @@ pub fn make_tracker(
     gravity_ff: GravityFeedForward,
     control_dt: f64,
 ) -> Result<Box<dyn Tracker>, crate::generator::ik::IkError> {
+    make_tracker_with_gains(
+        kind,
+        model,
+        table,
+        gravity_ff,
+        control_dt,
+        &BalanceGains::default(),
+    )
+}
+
+/// [`make_tracker`] with the balance tracker's gains (ignored by the other trackers).
+pub fn make_tracker_with_gains(
+    kind: TrackerKind,
+    model: &crate::robot::RobotModel,
+    table: &crate::robot::ActuatorTable,
+    gravity_ff: GravityFeedForward,
+    control_dt: f64,
+    balance_gains: &BalanceGains,
+) -> Result<Box<dyn Tracker>, crate::generator::ik::IkError> {
     Ok(match kind {
         TrackerKind::Pd => Box::new(PdTracker::new(model, table, gravity_ff)),
-        TrackerKind::Balance => Box::new(BalanceTracker::new(model, table, control_dt)?),
+        TrackerKind::Balance => {
+            let mut tracker = BalanceTracker::new(model, table, control_dt)?;
+            tracker.gains = balance_gains.clone();
+            Box::new(tracker)
+        }
     })
 }
