@@ -92,9 +92,10 @@ fn a_recorded_replay_reads_back() {
             }
         }
     }
+    // PD has no stabilizer: no /balance
     for t in TOPICS
         .iter()
-        .filter(|t| !["/tf_objects", "/ee"].contains(t))
+        .filter(|t| !["/tf_objects", "/ee", "/balance"].contains(t))
     {
         assert_eq!(counts.get(*t).copied(), Some(50), "{t}: {counts:?}");
     }
@@ -169,11 +170,97 @@ fn a_recorded_rollout_has_every_channel() {
             );
         }
     }
-    for t in TOPICS {
-        assert_eq!(counts.get(t).copied(), Some(50), "{t}: {counts:?}");
+    for t in TOPICS.iter().filter(|t| **t != "/balance") {
+        assert_eq!(counts.get(*t).copied(), Some(50), "{t}: {counts:?}");
     }
+    assert!(!counts.contains_key("/balance"), "PD has no stabilizer");
     assert_eq!(objects, scenario.objects.len());
     assert_eq!(schemas["/tf_objects"], "foxglove.FrameTransforms");
     assert_eq!(schemas["/ee"], "wbumi.EeFrame");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A replay with the balancing tracker records its stabilizer (`/balance`) every tick: the
+/// figures are the tracker's (CoM and DCM near the soles, the weight shared out), and
+/// recording them does not change the episode.
+#[test]
+fn a_balance_replay_records_the_stabilizer() {
+    let (model, table) = load_g1().unwrap();
+    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+    let clip = synth.clip(9, 0).unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-mcap-balance-{}", std::process::id()));
+    let path = dir.join("balance.mcap");
+    let mut rec = McapRecorder::create(&path, &model).unwrap();
+    let run = |observer: &mut dyn FnMut(episode::TickRecord<'_>)| {
+        let mut tracker = make_tracker(
+            TrackerKind::Balance,
+            &model,
+            &table,
+            GravityFeedForward::Stance,
+            0.02,
+        )
+        .unwrap();
+        let opts = EpisodeOptions {
+            seconds: 1.0,
+            ..Default::default()
+        };
+        episode::replay_observed(
+            &model,
+            &table,
+            &SimConfig::fast(),
+            tracker.as_mut(),
+            &clip,
+            &opts,
+            observer,
+        )
+        .unwrap()
+        .0
+    };
+    let recorded = run(&mut |t| {
+        assert!(
+            t.balance.is_some(),
+            "the balance tracker reports every tick here"
+        );
+        rec.record(&t)
+    });
+    rec.finish().unwrap();
+    let plain = run(&mut |_| {});
+    assert_eq!(recorded.fell, plain.fell);
+    assert_eq!(recorded.joint_rms_rad, plain.joint_rms_rad);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != "/balance" {
+            continue;
+        }
+        assert_eq!(m.channel.schema.as_ref().unwrap().name, "wbumi.Balance");
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        let xy = |k: &str| -> [f64; 2] {
+            let a = v[k].as_array().unwrap_or_else(|| panic!("{k}: {v}"));
+            [a[0].as_f64().unwrap(), a[1].as_f64().unwrap()]
+        };
+        let soles = v["soles"].as_array().unwrap();
+        let mid =
+            [0, 1].map(|i| (soles[0][i].as_f64().unwrap() + soles[1][i].as_f64().unwrap()) / 2.0);
+        // standing at the clip's start: CoM, DCM and desired ZMP within 10 cm of the feet
+        for k in ["com", "dcm", "com_ref", "zmp_desired"] {
+            let p = xy(k);
+            let d = ((p[0] - mid[0]).powi(2) + (p[1] - mid[1]).powi(2)).sqrt();
+            assert!(d < 0.1, "{k} {p:?} is {d} m from the feet {mid:?}");
+        }
+        let share: f64 = v["share"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s.as_f64().unwrap())
+            .sum();
+        assert!(
+            (share - 1.0).abs() < 1e-9,
+            "the weight is shared out: {share}"
+        );
+        n += 1;
+    }
+    assert_eq!(n, 50);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -163,6 +163,39 @@ pub struct BalanceTracker {
     ahead: Vec<AheadSample>,
     /// Whether `ahead` was shown for this tick.
     ahead_fresh: bool,
+    /// What the last balancing tick computed (none before the first).
+    telemetry: Option<BalanceTelemetry>,
+}
+
+/// What the balancing tracker computed at its last balancing tick (a tick without a stance
+/// sole plays the reference with plain PD and keeps the one before), in the measured world
+/// frame: for diagnostics and logs. Horizontal vectors are `[x, y]` (m).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct BalanceTelemetry {
+    /// Measured time of the tick (s).
+    pub time: f64,
+    /// Whether each sole (left, right) is in stance in the reference.
+    pub stance: [bool; 2],
+    /// Whether each sole is planted (held where it touched down; carries weight).
+    pub planted: [bool; 2],
+    /// Measured CoM.
+    pub com: [f64; 2],
+    /// Measured divergent component of motion `ξ = c + ċ/ω`.
+    pub dcm: [f64; 2],
+    /// The CoM to follow (the look-ahead plan's, or the reference's).
+    pub com_ref: [f64; 2],
+    /// The DCM to follow.
+    pub dcm_ref: [f64; 2],
+    /// The planned ZMP (before feedback).
+    pub zmp_ref: [f64; 2],
+    /// The desired ZMP: the planned one plus `k_zmp (ξ − ξ_ref)`, before the soles bound it.
+    pub zmp_desired: [f64; 2],
+    /// The load share of each sole.
+    pub share: [f64; 2],
+    /// Each planted sole's commanded centre of pressure (zero when not planted).
+    pub cop: [[f64; 2]; 2],
+    /// Each measured sole frame's origin.
+    pub soles: [[f64; 2]; 2],
 }
 
 /// One look-ahead sample of the reference (its world frame).
@@ -263,6 +296,7 @@ impl BalanceTracker {
             planner: ComPlanner::default(),
             ahead: Vec::new(),
             ahead_fresh: false,
+            telemetry: None,
             model: model.clone(),
         })
     }
@@ -368,6 +402,10 @@ impl Tracker for BalanceTracker {
 
     fn effort(&self) -> &[f64] {
         &self.effort
+    }
+
+    fn telemetry(&self) -> Option<&BalanceTelemetry> {
+        self.telemetry.as_ref()
     }
 
     fn look_ahead(&mut self, now: f64, reference_at: &dyn Fn(f64) -> Reference) {
@@ -564,9 +602,28 @@ impl Tracker for BalanceTracker {
         self.force_dz = self.force_dz.clamp(-g.max_force_dz_m, g.max_force_dz_m);
         let dz = [-0.5 * self.force_dz, 0.5 * self.force_dz];
         self.prev_share = [0.0; 2];
+        let mut cop = [[0.0; 2]; 2];
         for (k, &s) in loaded.iter().enumerate() {
             self.prev_share[s] = loads[k].share;
+            cop[s] = [loads[k].cop.x, loads[k].cop.y];
         }
+        let xy = |v: Vector2<f64>| [v.x, v.y];
+        self.telemetry = Some(BalanceTelemetry {
+            time: measured.time,
+            stance: [stance.contains(&0), stance.contains(&1)],
+            planted: self.planted.map(|p| p.is_some()),
+            com: xy(com.xy()),
+            dcm: xy(xi),
+            com_ref: xy(com_ref),
+            dcm_ref: xy(xi_ref),
+            zmp_ref: xy(zmp_ref),
+            zmp_desired: xy(zmp),
+            share: self.prev_share,
+            cop,
+            soles: self
+                .soles
+                .map(|l| xy(fk_meas.poses[l].translation.vector.xy())),
+        });
         // (4) attitude feedback (roll and pitch only)
         let r_ref = anchor.rotation * fk_ref.poses[self.pelvis].rotation;
         let r_meas = fk_meas.poses[self.pelvis].rotation;

@@ -6,7 +6,7 @@ pub mod balance;
 pub mod pd;
 pub mod preview;
 
-pub use balance::{BalanceGains, BalanceTracker};
+pub use balance::{BalanceGains, BalanceTelemetry, BalanceTracker};
 pub use pd::{pd_law_torque, quasi_static_torques, GravityFeedForward, PdTracker};
 
 pub use crate::motion::Reference;
@@ -68,6 +68,11 @@ pub trait Tracker {
     fn look_ahead(&mut self, _now: f64, _reference_at: &dyn Fn(f64) -> Reference) {}
     /// Effort limit per dof (N·m), for torque reports.
     fn effort(&self) -> &[f64];
+    /// What the tracker's stabilizer computed at its last tick, for logs (a tracker without
+    /// one, or before its first balancing tick: none).
+    fn telemetry(&self) -> Option<&BalanceTelemetry> {
+        None
+    }
 }
 
 /// The trackers wbumi provides, by name.

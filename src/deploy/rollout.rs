@@ -545,6 +545,7 @@ fn rollout_inner(
                     reference: &reference,
                     command: &cmd,
                     contacts,
+                    balance: tracker.telemetry(),
                 },
                 ee_targets: targets,
                 ee_executed: exec,

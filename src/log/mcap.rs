@@ -9,6 +9,7 @@
 //! | `/joint_states` | json | `wbumi.JointStates` | joint names, measured q and qd, reference q, commanded q and feed-forward |
 //! | `/contacts` | json | `wbumi.Contacts` | robot-ground contact points and normal forces |
 //! | `/metrics` | json | `wbumi.FrameMetrics` | per-tick pelvis height, tilt, root-relative MPJPE |
+//! | `/balance` | json | `wbumi.Balance` | the balancing tracker's stance, CoM, DCM, planned and desired ZMP, sole loads and centres of pressure ([`crate::control::BalanceTelemetry`]; only with that tracker) |
 //!
 //! The protobuf schema is a `FileDescriptorSet` built with `prost-types` for the Foxglove
 //! messages (and `google.protobuf.Timestamp`), as MCAP's protobuf profile requires.
@@ -282,6 +283,27 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
             "required": ["time_s", "target", "executed", "position_error_cm", "look_ahead"]
         }),
     );
+    let xy = serde_json::json!({"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2});
+    let flags = serde_json::json!({"type": "array", "items": {"type": "boolean"}, "minItems": 2, "maxItems": 2});
+    let pair_of_xy =
+        serde_json::json!({"type": "array", "items": xy, "minItems": 2, "maxItems": 2});
+    m.insert(
+        "wbumi.Balance",
+        serde_json::json!({
+            "type": "object",
+            "description": "the balancing tracker's figures in the world frame (m): per sole [left, right]",
+            "properties": {
+                "time_s": {"type": "number"},
+                "time": {"type": "number", "description": "the tick the figures were computed at"},
+                "stance": flags, "planted": flags,
+                "com": xy, "dcm": xy, "com_ref": xy, "dcm_ref": xy,
+                "zmp_ref": xy, "zmp_desired": xy,
+                "share": num_array, "cop": pair_of_xy, "soles": pair_of_xy
+            },
+            "required": ["time_s", "time", "stance", "planted", "com", "dcm", "com_ref", "dcm_ref",
+                         "zmp_ref", "zmp_desired", "share", "cop", "soles"]
+        }),
+    );
     m.insert(
         "wbumi.FrameMetrics",
         serde_json::json!({
@@ -299,7 +321,7 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
 }
 
 /// Channel topics written by [`McapRecorder`].
-pub const TOPICS: [&str; 7] = [
+pub const TOPICS: [&str; 8] = [
     "/tf",
     "/tf_reference",
     "/tf_objects",
@@ -307,6 +329,7 @@ pub const TOPICS: [&str; 7] = [
     "/joint_states",
     "/contacts",
     "/metrics",
+    "/balance",
 ];
 
 /// Writes the ticks of an episode to an MCAP file.
@@ -386,6 +409,7 @@ impl<W: Write + Seek> McapRecorder<W> {
             ("/contacts", "wbumi.Contacts"),
             ("/metrics", "wbumi.FrameMetrics"),
             ("/ee", "wbumi.EeFrame"),
+            ("/balance", "wbumi.Balance"),
         ] {
             let data = serde_json::to_vec(&schemas[schema]).expect("schema serializes");
             let id = writer
@@ -483,6 +507,13 @@ impl<W: Write + Seek> McapRecorder<W> {
             "time_s": t, "pelvis_height_m": base.translation.vector.z, "tilt_deg": tilt, "mpjpe_root_relative_cm": mpjpe,
         });
         self.write("/metrics", ns, &serde_json::to_vec(&metrics).expect("json"));
+        if let Some(b) = tick.balance {
+            let mut v = serde_json::to_value(b).expect("telemetry serializes");
+            // the tick's time, as every channel has it (the telemetry's own is the tick it
+            // was computed at: earlier when this tick did not balance)
+            v["time_s"] = serde_json::json!(t);
+            self.write("/balance", ns, &serde_json::to_vec(&v).expect("json"));
+        }
     }
 
     /// Records what a closed-loop rollout adds to a tick: the scene objects' frames

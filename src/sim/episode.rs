@@ -160,6 +160,8 @@ pub struct TickRecord<'a> {
     pub command: &'a crate::control::JointCommand,
     /// Robot-ground contacts of the last physics step.
     pub contacts: Vec<super::ContactPoint>,
+    /// What the tracker's stabilizer computed for this tick ([`Tracker::telemetry`]).
+    pub balance: Option<&'a crate::control::BalanceTelemetry>,
 }
 
 /// Runs a tracker against `reference(t)` from `initial`. A physics blow-up ends the episode
@@ -278,6 +280,7 @@ pub fn run_episode_observed(
             reference: &r,
             command: &cmd,
             contacts: sim.ground_contacts(),
+            balance: tracker.telemetry(),
         });
         sim.apply_command(&cmd);
         for _ in 0..steps_per_tick {
