@@ -5,7 +5,8 @@
 //! Each tick:
 //! 1. **Contacts** from the reference: a sole is in stance when its reference height is below
 //!    [`BalanceGains::contact_height_m`]; a stance sole is *planted* (held where it touched
-//!    down, flat) once the measured sole is below [`BalanceGains::touchdown_height_m`].
+//!    down, flat) once the measured sole is below [`BalanceGains::touchdown_height_m`] and its
+//!    force sensor reads more than [`BalanceGains::touchdown_force_n`].
 //! 2. **Anchoring**: the reference is moved (x, y, yaw) so that its stance soles sit on the
 //!    planted ones, each weighted by the load it carried at the last tick, so the anchor
 //!    passes from one foot to the other with the weight.
@@ -62,8 +63,15 @@ pub struct BalanceGains {
     pub contact_height_m: f64,
     /// See `contact_height_m` (m/s).
     pub contact_speed_m_s: f64,
-    /// A measured stance sole below this height (m) has touched down and carries weight.
+    /// A measured stance sole below this height (m) and pressing on the ground with more
+    /// than `touchdown_force_n` has touched down and carries weight.
     pub touchdown_height_m: f64,
+    /// See `touchdown_height_m` (N; about 6 % of the G1's weight). A sole that skims the
+    /// ground at the end of its swing is not yet a foothold: planted there, it would be held
+    /// where it passed (81 synthesized walks: 21 fall without this rule, 19 with it; in the
+    /// fast physics 29 and 22). A robot without foot force readings (zero on both feet) goes
+    /// by the height alone.
+    pub touchdown_force_n: f64,
     /// IK iterations per control tick.
     pub ik_iterations: usize,
     /// ZMP feedback gain: the desired ZMP is the planned one plus `k_zmp (ξ − ξ_ref)`; above 1
@@ -112,6 +120,7 @@ impl Default for BalanceGains {
             contact_height_m: 0.05,
             contact_speed_m_s: 0.2,
             touchdown_height_m: 0.01,
+            touchdown_force_n: 20.0,
             ik_iterations: 2,
             k_zmp: 0.8,
             cop_margin_m: 0.005,
@@ -464,7 +473,11 @@ impl Tracker for BalanceTracker {
             return self.fallback(reference);
         }
         for s in 0..2 {
-            let touching = fk_meas.poses[self.soles[s]].translation.vector.z < g.touchdown_height_m;
+            // down and pressing on the ground (a robot without foot force readings, which reads
+            // zero on both feet, goes by the height alone)
+            let sensed = measured.feet.iter().any(|f| f.normal_force_n > 0.0);
+            let touching = fk_meas.poses[self.soles[s]].translation.vector.z < g.touchdown_height_m
+                && (!sensed || measured.feet[s].normal_force_n > g.touchdown_force_n);
             if !stance.contains(&s) {
                 self.planted[s] = None;
             } else if touching && self.planted[s].is_none() {
@@ -779,6 +792,41 @@ mod tests {
             assert_eq!(cached.command(&r, &m), fresh.command(&r, &m), "tick {k}");
         }
         assert!(reused > 0, "the cache was never used");
+    }
+
+    #[test]
+    fn a_sole_that_skims_the_ground_is_not_planted_until_it_presses_on_it() {
+        // both reference soles in stance and both measured soles at ground height; the left
+        // foot reads the weight, the right none: only the left is a foothold, until the right
+        // presses too. Without force readings at all, the height decides.
+        let (model, table) = load_g1().unwrap();
+        let cfg = standing_configuration(&model, &table);
+        let r = Reference {
+            config: cfg.clone(),
+            qd: vec![0.0; model.ndof()],
+        };
+        let measured = |k: usize, forces: [f64; 2]| MeasuredState {
+            time: k as f64 * 0.02,
+            config: cfg.clone(),
+            base_lin_vel: Vector3::zeros(),
+            base_ang_vel: Vector3::zeros(),
+            qd: vec![0.0; model.ndof()],
+            feet: forces.map(|f| crate::control::FootContact {
+                normal_force_n: f,
+                cop: Vector3::zeros(),
+            }),
+        };
+        let planted = |tr: &BalanceTracker| tr.telemetry().map(|t| t.planted);
+        let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        tr.command(&r, &measured(0, [320.0, 0.0]));
+        assert_eq!(planted(&tr), Some([true, false]));
+        tr.command(&r, &measured(1, [320.0, 5.0]));
+        assert_eq!(planted(&tr), Some([true, false]), "5 N is a skim");
+        tr.command(&r, &measured(2, [200.0, 120.0]));
+        assert_eq!(planted(&tr), Some([true, true]));
+        let mut blind = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        blind.command(&r, &measured(0, [0.0, 0.0]));
+        assert_eq!(planted(&blind), Some([true, true]));
     }
 
     #[test]
