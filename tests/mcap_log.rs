@@ -11,40 +11,45 @@ use wbumi::robot::load_g1;
 use wbumi::sim::episode::{self, EpisodeOptions};
 use wbumi::sim::SimConfig;
 
-#[test]
-fn a_recorded_replay_reads_back() {
-    let (model, table) = load_g1().unwrap();
-    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
+/// Replays the first second of synthesized clip 9/0 with `kind` in the fast physics,
+/// showing every control tick to `observer`.
+fn replay_one_second(
+    model: &wbumi::robot::RobotModel,
+    table: &wbumi::robot::ActuatorTable,
+    kind: TrackerKind,
+    observer: &mut dyn FnMut(episode::TickRecord<'_>),
+) -> episode::EpisodeSummary {
+    let mut synth = wbumi::generator::synth::Synthesizer::new(model, table).unwrap();
     let clip = synth.clip(9, 0).unwrap();
-    let dir = std::env::temp_dir().join(format!("wbumi-mcap-{}", std::process::id()));
-    let path = dir.join("rollout.mcap");
-    let mut rec = McapRecorder::create(&path, &model).unwrap();
-    let mut tracker = make_tracker(
-        TrackerKind::Pd,
-        &model,
-        &table,
-        GravityFeedForward::Stance,
-        0.02,
-    )
-    .unwrap();
+    let mut tracker = make_tracker(kind, model, table, GravityFeedForward::Stance, 0.02).unwrap();
     let opts = EpisodeOptions {
         seconds: 1.0,
         ..Default::default()
     };
-    let mut ticks = 0usize;
     episode::replay_observed(
-        &model,
-        &table,
+        model,
+        table,
         &SimConfig::fast(),
         tracker.as_mut(),
         &clip,
         &opts,
-        &mut |t| {
-            rec.record(&t);
-            ticks += 1;
-        },
+        observer,
     )
-    .unwrap();
+    .unwrap()
+    .0
+}
+
+#[test]
+fn a_recorded_replay_reads_back() {
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-mcap-{}", std::process::id()));
+    let path = dir.join("rollout.mcap");
+    let mut rec = McapRecorder::create(&path, &model).unwrap();
+    let mut ticks = 0usize;
+    replay_one_second(&model, &table, TrackerKind::Pd, &mut |t| {
+        rec.record(&t);
+        ticks += 1;
+    });
     rec.finish().unwrap();
     assert_eq!(ticks, 50);
 
@@ -186,37 +191,10 @@ fn a_recorded_rollout_has_every_channel() {
 #[test]
 fn a_balance_replay_records_the_stabilizer() {
     let (model, table) = load_g1().unwrap();
-    let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
-    let clip = synth.clip(9, 0).unwrap();
     let dir = std::env::temp_dir().join(format!("wbumi-mcap-balance-{}", std::process::id()));
     let path = dir.join("balance.mcap");
     let mut rec = McapRecorder::create(&path, &model).unwrap();
-    let run = |observer: &mut dyn FnMut(episode::TickRecord<'_>)| {
-        let mut tracker = make_tracker(
-            TrackerKind::Balance,
-            &model,
-            &table,
-            GravityFeedForward::Stance,
-            0.02,
-        )
-        .unwrap();
-        let opts = EpisodeOptions {
-            seconds: 1.0,
-            ..Default::default()
-        };
-        episode::replay_observed(
-            &model,
-            &table,
-            &SimConfig::fast(),
-            tracker.as_mut(),
-            &clip,
-            &opts,
-            observer,
-        )
-        .unwrap()
-        .0
-    };
-    let recorded = run(&mut |t| {
+    let recorded = replay_one_second(&model, &table, TrackerKind::Balance, &mut |t| {
         assert!(
             t.balance.is_some(),
             "the balance tracker reports every tick here"
@@ -224,7 +202,7 @@ fn a_balance_replay_records_the_stabilizer() {
         rec.record(&t)
     });
     rec.finish().unwrap();
-    let plain = run(&mut |_| {});
+    let plain = replay_one_second(&model, &table, TrackerKind::Balance, &mut |_| {});
     assert_eq!(recorded.fell, plain.fell);
     assert_eq!(recorded.joint_rms_rad, plain.joint_rms_rad);
     let bytes = std::fs::read(&path).unwrap();
