@@ -472,10 +472,10 @@ impl Tracker for BalanceTracker {
             self.planner.reset();
             return self.fallback(reference);
         }
+        // a sole touches down when it is down and pressing on the ground (a robot without
+        // foot force readings, which reads zero on both feet, goes by the height alone)
+        let sensed = measured.feet.iter().any(|f| f.normal_force_n > 0.0);
         for s in 0..2 {
-            // down and pressing on the ground (a robot without foot force readings, which reads
-            // zero on both feet, goes by the height alone)
-            let sensed = measured.feet.iter().any(|f| f.normal_force_n > 0.0);
             let touching = fk_meas.poses[self.soles[s]].translation.vector.z < g.touchdown_height_m
                 && (!sensed || measured.feet[s].normal_force_n > g.touchdown_force_n);
             if !stance.contains(&s) {
