@@ -321,14 +321,16 @@ fn balance_tracker_takes_the_first_step_of_a_walk() {
 
 #[test]
 fn the_look_ahead_com_plan_lets_a_synthesized_turn_play_through() {
-    // a 16 s turn in place: with the CoM planned along the reference ahead (its pendulum
+    // a 20 s turn in place: with the CoM planned along the reference ahead (its pendulum
     // ZMP inside the soles) the balance tracker plays it through; the same gains without a
     // look-ahead (the reference's CoM and its pendulum ZMP, whose weight transfers end at
-    // the sole's edge) fall (at 6.4 s)
+    // the sole's edge) fall (at 9.5 s). (The 16 s turn this test used before the tracker
+    // re-planted slipped soles now plays through either way; of 81 synthesized walks 53
+    // fall without the look-ahead, 1 with it.)
     use wbumi::control::BalanceTracker;
     let (model, table) = load_g1().unwrap();
     let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
-    let clip = synth.clip(3, 26).unwrap();
+    let clip = synth.clip(3, 31).unwrap();
     assert_eq!(clip.category.as_deref(), Some("carry_turn"));
     let run = |look_ahead_s: f64| {
         let mut tracker = BalanceTracker::new(&model, &table, 0.02).unwrap();

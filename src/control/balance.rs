@@ -6,7 +6,9 @@
 //! 1. **Contacts** from the reference: a sole is in stance when its reference height is below
 //!    [`BalanceGains::contact_height_m`]; a stance sole is *planted* (held where it touched
 //!    down, flat) once the measured sole is below [`BalanceGains::touchdown_height_m`] and its
-//!    force sensor reads more than [`BalanceGains::touchdown_force_n`].
+//!    force sensor reads more than [`BalanceGains::touchdown_force_n`]. A planted sole that
+//!    slips (still down and loaded, but more than [`BalanceGains::replant_m`] or
+//!    [`BalanceGains::replant_yaw_rad`] off in the plane) is planted again where it is.
 //! 2. **Anchoring**: the reference is moved (x, y, yaw) so that its stance soles sit on the
 //!    planted ones, each weighted by the load it carried at the last tick, so the anchor
 //!    passes from one foot to the other with the weight.
@@ -72,6 +74,17 @@ pub struct BalanceGains {
     /// fast physics 29 and 22). A robot without foot force readings (zero on both feet) goes
     /// by the height alone.
     pub touchdown_force_n: f64,
+    /// A planted sole that is still down and loaded (see `touchdown_height_m`) but has
+    /// slipped more than this (m, in the plane) from where it was planted is planted again
+    /// where it now is. Holding the old pose cannot move a loaded sole back (friction holds
+    /// it), so the IK, whose floating base must satisfy both soles' targets, twists the
+    /// whole body: the other leg's joint targets then put that foot elsewhere (a stance foot
+    /// that spun 0.09 rad in yaw at the other foot's touchdown sent the unloaded foot 13 cm
+    /// off). 81 synthesized walks: 19 fall holding the old pose, 1 with 5 mm and 0.01 rad
+    /// (fast physics 22 and 0).
+    pub replant_m: f64,
+    /// See `replant_m` (rad, yaw).
+    pub replant_yaw_rad: f64,
     /// IK iterations per control tick.
     pub ik_iterations: usize,
     /// ZMP feedback gain: the desired ZMP is the planned one plus `k_zmp (ξ − ξ_ref)`; above 1
@@ -121,6 +134,8 @@ impl Default for BalanceGains {
             contact_speed_m_s: 0.2,
             touchdown_height_m: 0.01,
             touchdown_force_n: 20.0,
+            replant_m: 0.005,
+            replant_yaw_rad: 0.01,
             ik_iterations: 2,
             k_zmp: 0.8,
             cop_margin_m: 0.005,
@@ -185,7 +200,7 @@ pub struct BalanceTelemetry {
     pub time: f64,
     /// Whether each sole (left, right) is in stance in the reference.
     pub stance: [bool; 2],
-    /// Whether each sole is planted (held where it touched down; carries weight).
+    /// Whether each sole is planted (held where it touched down, or last slipped to; carries weight).
     pub planted: [bool; 2],
     /// Measured CoM.
     pub com: [f64; 2],
@@ -482,9 +497,20 @@ impl Tracker for BalanceTracker {
                 self.planted[s] = None;
             } else if touching && self.planted[s].is_none() {
                 // where the sole touched down, flat on the ground: later commands hold it
-                // there (commanding the measured pose instead would follow any slip or tilt
-                // and remove the restoring torque)
+                // there (commanding the measured pose each tick would follow every small
+                // tilt and motion and remove the restoring torque)
                 self.planted[s] = Some(planar(&fk_meas.poses[self.soles[s]]));
+            } else if let (Some(p), true) = (self.planted[s], touching) {
+                // ... until it slips (moves while on the ground and loaded): then it stands
+                // where it is now. A sole that lifts or tips off the ground is not slipping
+                // and is held
+                let now = planar(&fk_meas.poses[self.soles[s]]);
+                let slip = p.inverse() * now;
+                if slip.translation.vector.xy().norm() > g.replant_m
+                    || slip.rotation.euler_angles().2.abs() > g.replant_yaw_rad
+                {
+                    self.planted[s] = Some(now);
+                }
             }
         }
         // the reference is anchored on the planted soles (planar: x, y, yaw), each weighted
@@ -827,6 +853,65 @@ mod tests {
         let mut blind = BalanceTracker::new(&model, &table, 0.02).unwrap();
         blind.command(&r, &measured(0, [0.0, 0.0]));
         assert_eq!(planted(&blind), Some([true, true]));
+    }
+
+    #[test]
+    fn a_stance_sole_that_slipped_is_held_where_it_now_stands() {
+        // both soles planted; then the left foot turns 0.05 rad on the ground (its hip yaw
+        // joint reads 0.05 more, the pelvis has not moved). Held at its old pose, the IK
+        // would turn the foot back against the other, which friction does not allow;
+        // planted again, the command keeps the feet's relative yaw (the pelvis turns with
+        // the anchor, which averages the feet). A foot that turns while it reads no force
+        // is lifting or tipping, not slipping: it is held
+        let (model, table) = load_g1().unwrap();
+        let stand = standing_configuration(&model, &table);
+        let r = Reference {
+            config: stand.clone(),
+            qd: vec![0.0; model.ndof()],
+        };
+        let yaw = model.dof_index("left_hip_yaw_joint").unwrap();
+        let other = model.dof_index("right_hip_yaw_joint").unwrap();
+        let measured = |k: usize, turn: f64, forces: [f64; 2]| {
+            let mut config = stand.clone();
+            config.q[yaw] += turn;
+            MeasuredState {
+                time: k as f64 * 0.02,
+                config,
+                base_lin_vel: Vector3::zeros(),
+                base_ang_vel: Vector3::zeros(),
+                qd: vec![0.0; model.ndof()],
+                feet: forces.map(|f| crate::control::FootContact {
+                    normal_force_n: f,
+                    cop: Vector3::zeros(),
+                }),
+            }
+        };
+        let commanded_turn = |gains: BalanceGains, forces: [f64; 2]| {
+            let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
+            tr.gains = gains;
+            for k in 0..5 {
+                tr.command(&r, &measured(k, 0.0, [160.0, 160.0]));
+            }
+            let c = tr.command(&r, &measured(5, 0.05, forces));
+            // the commanded yaw of the left foot relative to the right
+            (c.q[yaw] - stand.q[yaw]) - (c.q[other] - stand.q[other])
+        };
+        let replanted = commanded_turn(BalanceGains::default(), [160.0, 160.0]);
+        let held = commanded_turn(
+            BalanceGains {
+                replant_m: f64::INFINITY,
+                replant_yaw_rad: f64::INFINITY,
+                ..BalanceGains::default()
+            },
+            [160.0, 160.0],
+        );
+        let unloaded = commanded_turn(BalanceGains::default(), [0.0, 320.0]);
+        assert!((replanted - 0.05).abs() < 0.01, "replanted: {replanted}");
+        assert!(held.abs() < 0.02, "held at the old pose: {held}");
+        assert!(
+            unloaded.abs() < 0.02,
+            "a foot off the ground is held: {unloaded}"
+        );
     }
 
     #[test]
