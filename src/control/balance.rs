@@ -820,6 +820,22 @@ mod tests {
         assert!(reused > 0, "the cache was never used");
     }
 
+    /// The robot at rest in `config` at control tick `k` (50 Hz), its feet reading `forces`
+    /// (N).
+    fn at_rest(k: usize, config: Configuration, forces: [f64; 2]) -> MeasuredState {
+        MeasuredState {
+            time: k as f64 * 0.02,
+            qd: vec![0.0; config.q.len()],
+            config,
+            base_lin_vel: Vector3::zeros(),
+            base_ang_vel: Vector3::zeros(),
+            feet: forces.map(|f| crate::control::FootContact {
+                normal_force_n: f,
+                cop: Vector3::zeros(),
+            }),
+        }
+    }
+
     #[test]
     fn a_sole_that_skims_the_ground_is_not_planted_until_it_presses_on_it() {
         // both reference soles in stance and both measured soles at ground height; the left
@@ -831,17 +847,7 @@ mod tests {
             config: cfg.clone(),
             qd: vec![0.0; model.ndof()],
         };
-        let measured = |k: usize, forces: [f64; 2]| MeasuredState {
-            time: k as f64 * 0.02,
-            config: cfg.clone(),
-            base_lin_vel: Vector3::zeros(),
-            base_ang_vel: Vector3::zeros(),
-            qd: vec![0.0; model.ndof()],
-            feet: forces.map(|f| crate::control::FootContact {
-                normal_force_n: f,
-                cop: Vector3::zeros(),
-            }),
-        };
+        let measured = |k: usize, forces: [f64; 2]| at_rest(k, cfg.clone(), forces);
         let planted = |tr: &BalanceTracker| tr.telemetry().map(|t| t.planted);
         let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
         tr.command(&r, &measured(0, [320.0, 0.0]));
@@ -874,17 +880,7 @@ mod tests {
         let measured = |k: usize, turn: f64, forces: [f64; 2]| {
             let mut config = stand.clone();
             config.q[yaw] += turn;
-            MeasuredState {
-                time: k as f64 * 0.02,
-                config,
-                base_lin_vel: Vector3::zeros(),
-                base_ang_vel: Vector3::zeros(),
-                qd: vec![0.0; model.ndof()],
-                feet: forces.map(|f| crate::control::FootContact {
-                    normal_force_n: f,
-                    cop: Vector3::zeros(),
-                }),
-            }
+            at_rest(k, config, forces)
         };
         let commanded_turn = |gains: BalanceGains, forces: [f64; 2]| {
             let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
