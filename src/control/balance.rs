@@ -200,7 +200,8 @@ pub struct BalanceTelemetry {
     pub time: f64,
     /// Whether each sole (left, right) is in stance in the reference.
     pub stance: [bool; 2],
-    /// Whether each sole is planted (held where it touched down, or last slipped to; carries weight).
+    /// Whether each sole is planted (held where it touched down, or where it last slipped
+    /// to; carries weight).
     pub planted: [bool; 2],
     /// Measured CoM.
     pub com: [f64; 2],
