@@ -220,12 +220,24 @@ pub fn support_schedule(scenario: &Scenario, soles: [Isometry3<f64>; 2]) -> Supp
     sched
 }
 
-/// The arm-only IK behind `direct-ee`: legs held at their posture, soles planted.
+/// The arm-only IK behind `direct-ee`: legs held at their posture, soles planted, the CoM
+/// target moving from where the CoM starts to over the soles' centre (the IK's default) in
+/// [`DIRECT_EE_COM_RAMP_S`]. With the legs held only the waist can move the CoM: aimed at
+/// the soles' centre from the first tick, it bent 0.52 rad in one tick (PD, 24 rollouts:
+/// shelf 16/24 successes, against 24/24 with the ramp).
 struct DirectEe {
     solver: IkSolver,
     soles: [Isometry3<f64>; 2],
+    /// Where the centre of mass starts (x, y).
+    com0: nalgebra::Vector2<f64>,
+    /// Time since the start (s).
+    elapsed: f64,
     config: Configuration,
 }
+
+/// How long (s) `direct-ee` takes to bring the CoM target from where the CoM starts to over
+/// the soles' centre (minimum jerk).
+const DIRECT_EE_COM_RAMP_S: f64 = 1.0;
 
 impl DirectEe {
     fn new(
@@ -242,11 +254,19 @@ impl DirectEe {
         Ok(Self {
             solver,
             soles,
+            com0: model
+                .center_of_mass(&model.forward_kinematics(initial))
+                .xy(),
+            elapsed: 0.0,
             config: initial.clone(),
         })
     }
 
     fn step(&mut self, ee: &EeFrame, dt: f64) -> Result<Configuration, String> {
+        self.elapsed += dt;
+        let centre =
+            (self.soles[0].translation.vector + self.soles[1].translation.vector).xy() * 0.5;
+        let s = crate::generator::support::min_jerk(self.elapsed / DIRECT_EE_COM_RAMP_S);
         let targets = IkTargets {
             hands: [Some(ee.left), Some(ee.right)],
             soles: [
@@ -256,7 +276,7 @@ impl DirectEe {
             pelvis_rotation: Some(UnitQuaternion::identity()),
             pelvis_height: None,
             pelvis_min_height: None,
-            com_xy: None,
+            com_xy: Some(self.com0.lerp(&centre, s)),
             posture: None,
         };
         self.config = self
@@ -683,6 +703,61 @@ mod tests {
         assert!(
             (tilt(&f.base.rotation) - tilt(&measured.base.rotation)).abs() < 1e-9,
             "{r} {p}"
+        );
+    }
+
+    #[test]
+    fn direct_ee_starts_from_the_initial_state_and_brings_the_com_over_the_soles() {
+        // the hands held where they start: the first reference frames stay at the initial
+        // state (the CoM target used to jump to the soles' centre, 3.3 cm ahead of the
+        // standing CoM, and the first tick bent the waist 0.52 rad), and the CoM arrives over
+        // the soles' centre once the ramp is over
+        let (model, table) = crate::robot::load_g1().unwrap();
+        let initial = standing_configuration(&model, &table);
+        let fk = model.forward_kinematics(&initial);
+        let link = |n: &str| model.link_index(n).unwrap();
+        let soles = [
+            fk.poses[link(g1_frames::LEFT_SOLE)],
+            fk.poses[link(g1_frames::RIGHT_SOLE)],
+        ];
+        let hands = EeFrame {
+            left: fk.poses[link(g1_frames::LEFT_HAND)],
+            right: fk.poses[link(g1_frames::RIGHT_HAND)],
+        };
+        let com = |c: &Configuration| model.center_of_mass(&model.forward_kinematics(c)).xy();
+        let centre = (soles[0].translation.vector + soles[1].translation.vector).xy() * 0.5;
+        assert!(
+            (com(&initial) - centre).norm() > 0.02,
+            "the test needs a CoM off centre"
+        );
+        let mut direct = DirectEe::new(&model, &initial, soles).unwrap();
+        let dt = 0.02;
+        let first = direct.step(&hands, dt).unwrap();
+        let largest = |a: &Configuration, b: &Configuration| {
+            a.q.iter()
+                .zip(&b.q)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            largest(&first, &initial) < 0.01,
+            "first tick moved a joint {} rad",
+            largest(&first, &initial)
+        );
+        let mut prev = first;
+        let mut worst_tick = 0.0_f64;
+        for _ in 0..((DIRECT_EE_COM_RAMP_S + 0.5) / dt) as usize {
+            let c = direct.step(&hands, dt).unwrap();
+            worst_tick = worst_tick.max(largest(&c, &prev));
+            prev = c;
+        }
+        // (the ramp moves the waist pitch at most 0.021 rad per tick; at its limit, 0.52 rad,
+        // the IK turns the waist yaw for the last millimetres, up to 0.052 rad per tick)
+        assert!(worst_tick < 0.1, "a tick moved a joint {worst_tick} rad");
+        let off = (com(&prev) - centre).norm();
+        assert!(
+            off < 0.005,
+            "CoM {off} m off the soles' centre after the ramp"
         );
     }
 }
