@@ -230,6 +230,8 @@ struct DirectEe {
     soles: [Isometry3<f64>; 2],
     /// Where the centre of mass starts (x, y).
     com0: nalgebra::Vector2<f64>,
+    /// Where the CoM target ends: over the soles' centre (x, y).
+    com_goal: nalgebra::Vector2<f64>,
     /// Time since the start (s).
     elapsed: f64,
     config: Configuration,
@@ -257,6 +259,7 @@ impl DirectEe {
             com0: model
                 .center_of_mass(&model.forward_kinematics(initial))
                 .xy(),
+            com_goal: (soles[0].translation.vector + soles[1].translation.vector).xy() * 0.5,
             elapsed: 0.0,
             config: initial.clone(),
         })
@@ -264,8 +267,6 @@ impl DirectEe {
 
     fn step(&mut self, ee: &EeFrame, dt: f64) -> Result<Configuration, String> {
         self.elapsed += dt;
-        let centre =
-            (self.soles[0].translation.vector + self.soles[1].translation.vector).xy() * 0.5;
         let s = crate::generator::support::min_jerk(self.elapsed / DIRECT_EE_COM_RAMP_S);
         let targets = IkTargets {
             hands: [Some(ee.left), Some(ee.right)],
@@ -276,7 +277,7 @@ impl DirectEe {
             pelvis_rotation: Some(UnitQuaternion::identity()),
             pelvis_height: None,
             pelvis_min_height: None,
-            com_xy: Some(self.com0.lerp(&centre, s)),
+            com_xy: Some(self.com0.lerp(&self.com_goal, s)),
             posture: None,
         };
         self.config = self
