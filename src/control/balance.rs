@@ -221,6 +221,15 @@ pub struct BalanceTelemetry {
     pub cop: [[f64; 2]; 2],
     /// Each measured sole frame's origin.
     pub soles: [[f64; 2]; 2],
+    /// Where the IK was told to put each sole frame's origin (x, y, z): a planted sole where
+    /// it was planted (offset in height by the force control), any other where the anchored
+    /// reference puts it.
+    pub sole_targets: [[f64; 3]; 2],
+    /// Where the IK's solution (the joint targets, on the IK's floating base) puts each sole
+    /// frame's origin; none when the IK failed and the tick fell back to plain PD. A swing
+    /// sole far from its target here is one the legs cannot reach; one close here but far in
+    /// `soles` is one the joint PD does not follow.
+    pub sole_solved: Option<[[f64; 3]; 2]>,
 }
 
 /// One look-ahead sample of the reference (its world frame).
@@ -663,6 +672,8 @@ impl Tracker for BalanceTracker {
             soles: self
                 .soles
                 .map(|l| xy(fk_meas.poses[l].translation.vector.xy())),
+            sole_targets: [[0.0; 3]; 2],
+            sole_solved: None,
         });
         // (4) attitude feedback (roll and pitch only)
         let r_ref = anchor.rotation * fk_ref.poses[self.pelvis].rotation;
@@ -678,6 +689,13 @@ impl Tracker for BalanceTracker {
             Some(p) => SoleTarget::Stance(nalgebra::Translation3::new(0.0, 0.0, dz[s]) * p),
             None => SoleTarget::Swing(anchor * fk_ref.poses[self.soles[s]]),
         });
+        let xyz = |v: &Vector3<f64>| [v.x, v.y, v.z];
+        if let Some(t) = self.telemetry.as_mut() {
+            t.sole_targets = soles.map(|s| match s {
+                SoleTarget::Stance(p) | SoleTarget::Swing(p) => xyz(&p.translation.vector),
+                SoleTarget::Free => [f64::NAN; 3],
+            });
+        }
         let targets = IkTargets {
             hands: [None, None],
             soles,
@@ -698,7 +716,16 @@ impl Tracker for BalanceTracker {
             .ik
             .solve_frame(&start, self.control_dt, &targets, g.ik_iterations)
         {
-            Ok(c) if c.q.iter().all(|x| x.is_finite()) => c.q,
+            Ok(c) if c.q.iter().all(|x| x.is_finite()) => {
+                let fk_solved = model.forward_kinematics(&c);
+                if let Some(t) = self.telemetry.as_mut() {
+                    t.sole_solved = Some(
+                        self.soles
+                            .map(|l| xyz(&fk_solved.poses[l].translation.vector)),
+                    );
+                }
+                c.q
+            }
             _ => return self.fallback(reference),
         };
         // (6) feed-forward: the joint torques that make the soles carry their loads at
@@ -908,6 +935,60 @@ mod tests {
         assert!(
             unloaded.abs() < 0.02,
             "a foot off the ground is held: {unloaded}"
+        );
+    }
+
+    #[test]
+    fn the_telemetry_shows_where_each_sole_was_sent_and_where_the_ik_put_it() {
+        // standing on both feet, the reference lifts the right foot: the left is planted and
+        // held where it stands, the right is sent where the reference puts it (the anchor is
+        // the identity: the reference's left sole is the measured one), and the IK reaches
+        // both
+        let (model, table) = load_g1().unwrap();
+        let stand = standing_configuration(&model, &table);
+        let mut lifted = stand.clone();
+        for (joint, delta) in [("right_hip_pitch_joint", -0.5), ("right_knee_joint", 1.0)] {
+            lifted.q[model.dof_index(joint).unwrap()] += delta;
+        }
+        let fk_ref = model.forward_kinematics(&lifted);
+        let fk_stand = model.forward_kinematics(&stand);
+        let sole = |fk: &crate::robot::LinkPoses, name: &str| {
+            fk.poses[model.link_index(name).unwrap()].translation.vector
+        };
+        let right_ref = sole(&fk_ref, g1_frames::RIGHT_SOLE);
+        // planted flat on the ground (z = 0) under the measured sole
+        let left_stand = sole(&fk_stand, g1_frames::LEFT_SOLE).xy().push(0.0);
+        assert!(
+            right_ref.z > 0.06,
+            "the reference lifts the foot: {right_ref}"
+        );
+        let r = Reference {
+            config: lifted,
+            qd: vec![0.0; model.ndof()],
+        };
+        let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        tr.command(&r, &at_rest(0, stand.clone(), [320.0, 0.0]));
+        let t = tr.telemetry().unwrap();
+        assert_eq!(t.planted, [true, false]);
+        let dist = |a: [f64; 3], b: &Vector3<f64>| (Vector3::from(a) - b).norm();
+        assert!(
+            dist(t.sole_targets[0], &left_stand) < 1e-9,
+            "{:?}",
+            t.sole_targets[0]
+        );
+        assert!(
+            dist(t.sole_targets[1], &right_ref) < 1e-9,
+            "{:?}",
+            t.sole_targets[1]
+        );
+        let solved = t.sole_solved.expect("the IK solved");
+        // (the standing pose's soles are pitched a little, their origins 8 mm up: the IK
+        // starts from there and is a tick's worth of iterations from the flat pose)
+        assert!(dist(solved[0], &left_stand) < 0.01, "{:?}", solved[0]);
+        assert!(
+            dist(solved[1], &right_ref) < 0.01,
+            "{:?} vs {right_ref}",
+            solved[1]
         );
     }
 

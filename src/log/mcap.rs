@@ -287,6 +287,9 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
     let flags = serde_json::json!({"type": "array", "items": {"type": "boolean"}, "minItems": 2, "maxItems": 2});
     let pair_of_xy =
         serde_json::json!({"type": "array", "items": xy, "minItems": 2, "maxItems": 2});
+    let xyz = serde_json::json!({"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3});
+    let pair_of_xyz =
+        serde_json::json!({"type": "array", "items": xyz, "minItems": 2, "maxItems": 2});
     m.insert(
         "wbumi.Balance",
         serde_json::json!({
@@ -298,10 +301,14 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
                 "stance": flags, "planted": flags,
                 "com": xy, "dcm": xy, "com_ref": xy, "dcm_ref": xy,
                 "zmp_ref": xy, "zmp_desired": xy,
-                "share": num_array, "cop": pair_of_xy, "soles": pair_of_xy
+                "share": num_array, "cop": pair_of_xy, "soles": pair_of_xy,
+                "sole_targets": pair_of_xyz,
+                "sole_solved": {"oneOf": [pair_of_xyz, {"type": "null"}],
+                                "description": "null when the IK failed"}
             },
             "required": ["time_s", "time", "stance", "planted", "com", "dcm", "com_ref", "dcm_ref",
-                         "zmp_ref", "zmp_desired", "share", "cop", "soles"]
+                         "zmp_ref", "zmp_desired", "share", "cop", "soles", "sole_targets",
+                         "sole_solved"]
         }),
     );
     m.insert(
