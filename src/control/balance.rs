@@ -967,7 +967,11 @@ mod tests {
             qd: vec![0.0; model.ndof()],
         };
         let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
-        tr.command(&r, &at_rest(0, stand.clone(), [320.0, 0.0]));
+        // (the reference's 11 cm lift, all at once, takes the IK a few ticks: measured, the
+        // planted sole is 9 mm off its target after the first, within 1 µm after the third)
+        for k in 0..5 {
+            tr.command(&r, &at_rest(k, stand.clone(), [320.0, 0.0]));
+        }
         let t = tr.telemetry().unwrap();
         assert_eq!(t.planted, [true, false]);
         let dist = |a: [f64; 3], b: &Vector3<f64>| (Vector3::from(a) - b).norm();
@@ -982,11 +986,9 @@ mod tests {
             t.sole_targets[1]
         );
         let solved = t.sole_solved.expect("the IK solved");
-        // (the standing pose's soles are pitched a little, their origins 8 mm up: the IK
-        // starts from there and is a tick's worth of iterations from the flat pose)
-        assert!(dist(solved[0], &left_stand) < 0.01, "{:?}", solved[0]);
+        assert!(dist(solved[0], &left_stand) < 1e-4, "{:?}", solved[0]);
         assert!(
-            dist(solved[1], &right_ref) < 0.01,
+            dist(solved[1], &right_ref) < 1e-4,
             "{:?} vs {right_ref}",
             solved[1]
         );
