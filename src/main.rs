@@ -409,6 +409,10 @@ enum DataCmd {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// The IK's pelvis orientation weight against the CoM's 10 (default 0.1: walks roll
+        /// the pelvis 0.28-0.34 rad; 10 keeps it upright, at most 0.12 rad, like a real walk).
+        #[arg(long)]
+        pelvis_orientation_weight: Option<f64>,
     },
 }
 
@@ -1305,10 +1309,19 @@ fn main() -> Result<()> {
             }
         }
         Cmd::Data {
-            command: DataCmd::Synth { hours, seed, out },
+            command:
+                DataCmd::Synth {
+                    hours,
+                    seed,
+                    out,
+                    pelvis_orientation_weight,
+                },
         } => {
             let (model, table) = load_default()?;
             let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table)?;
+            if let Some(w) = pelvis_orientation_weight {
+                synth.set_pelvis_orientation_weight(w)?;
+            }
             let opts = wbumi::generator::synth::SynthOptions { hours, seed };
             let mut last_print = 0.0;
             let report = synth.run(&opts, &out, |r| {

@@ -50,6 +50,12 @@ pub const ANKLE_MARGIN_RAD: f64 = 0.08;
 /// IK iterations per 30 Hz frame.
 pub const ITERATIONS: usize = 3;
 
+/// The synthesizer IK's default pelvis orientation weight (against the CoM's 10). With the
+/// pelvis height held, as walks hold it, the IK rolls the pelvis to put the CoM over the
+/// stance foot: walks roll it 0.28-0.34 rad at this weight, at most 0.12 at 10 (a real
+/// human walk, the holosoma box carry's, rolls it up to 0.12).
+pub const DEFAULT_PELVIS_ORIENTATION_WEIGHT: f64 = 0.1;
+
 /// Errors of the synthesizer.
 #[derive(Debug, thiserror::Error)]
 pub enum SynthError {
@@ -424,6 +430,7 @@ impl Synthesizer {
         let weights = IkWeights {
             posture: 1e-3,
             smoothness: 0.1,
+            pelvis_orientation: DEFAULT_PELVIS_ORIENTATION_WEIGHT,
             ..IkWeights::default()
         };
         let mut ik =
@@ -472,6 +479,19 @@ impl Synthesizer {
             soles,
             rest_height,
         })
+    }
+
+    /// Sets the IK's pelvis orientation weight (default
+    /// [`DEFAULT_PELVIS_ORIENTATION_WEIGHT`]); it must be finite and positive.
+    pub fn set_pelvis_orientation_weight(&mut self, weight: f64) -> Result<(), SynthError> {
+        if !(weight.is_finite() && weight > 0.0) {
+            return Err(SynthError::Option {
+                field: "pelvis_orientation_weight",
+                message: format!("must be finite and positive, got {weight}"),
+            });
+        }
+        self.ik.weights.pelvis_orientation = weight;
+        Ok(())
     }
 
     /// Synthesizes clip `index` of the stream `seed` (deterministic).
@@ -658,5 +678,33 @@ mod tests {
             assert!(drift < 0.002, "{}: stance sole drifted {drift} m", m.name);
         }
         assert!(seen.len() >= 6, "categories drawn: {seen:?}");
+    }
+
+    #[test]
+    fn the_pelvis_orientation_weight_sets_how_far_walks_roll_the_pelvis() {
+        let (model, table) = load_g1().unwrap();
+        let max_roll = |weight: Option<f64>| {
+            let mut s = Synthesizer::new(&model, &table).unwrap();
+            if let Some(w) = weight {
+                s.set_pelvis_orientation_weight(w).unwrap();
+            }
+            // the first walk of stream 5 (as `wbumi data synth --seed 5` draws them)
+            let m = (0..40)
+                .map(|i| s.clip(5, i).unwrap())
+                .find(|m| m.category.as_deref() == Some("carry_walk"))
+                .expect("a walk among the first 40 clips");
+            (0..m.len())
+                .map(|k| m.frame(k).base.rotation.euler_angles().0.abs())
+                .fold(0.0, f64::max)
+        };
+        let rolling = max_roll(None);
+        let upright = max_roll(Some(10.0));
+        assert!(rolling > 0.2, "default weight: {rolling} rad");
+        assert!(upright < 0.15, "weight 10: {upright} rad");
+        let mut s = Synthesizer::new(&model, &table).unwrap();
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let e = s.set_pelvis_orientation_weight(bad).unwrap_err();
+            assert!(e.to_string().contains("pelvis_orientation_weight"), "{e}");
+        }
     }
 }
