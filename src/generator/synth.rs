@@ -482,7 +482,9 @@ impl Synthesizer {
     }
 
     /// Sets the IK's pelvis orientation weight (default
-    /// [`DEFAULT_PELVIS_ORIENTATION_WEIGHT`]); it must be finite and positive.
+    /// [`DEFAULT_PELVIS_ORIENTATION_WEIGHT`]) for the clips synthesized from now on; it must
+    /// be finite and positive. The rest pose every clip starts from was settled in
+    /// [`Self::new`] with the default weight and is kept.
     pub fn set_pelvis_orientation_weight(&mut self, weight: f64) -> Result<(), SynthError> {
         if !(weight.is_finite() && weight > 0.0) {
             return Err(SynthError::Option {
