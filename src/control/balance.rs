@@ -3,10 +3,13 @@
 //! it, and foot force control from the measured contact forces.
 //!
 //! Each tick:
-//! 1. **Contacts** from the reference: a sole is in stance when its reference height is below
-//!    [`BalanceGains::contact_height_m`]; a stance sole is *planted* (held where it touched
-//!    down, flat) once the measured sole is below [`BalanceGains::touchdown_height_m`] and its
-//!    force sensor reads more than [`BalanceGains::touchdown_force_n`]. A planted sole that
+//! 1. **Contacts** from the reference: a sole comes into stance when its reference height is
+//!    below [`BalanceGains::contact_height_m`] and it is slower than
+//!    [`BalanceGains::contact_speed_m_s`], and leaves it when it is not or once it has lifted
+//!    [`BalanceGains::contact_lift_m`] (its lowest corner); the last stance sole stays while
+//!    it is low. A stance sole is *planted* (held where it touched down, flat) once the
+//!    measured sole is below [`BalanceGains::touchdown_height_m`] and its force sensor reads
+//!    more than [`BalanceGains::touchdown_force_n`]. A planted sole that
 //!    slips (still down and loaded, but more than [`BalanceGains::replant_m`] or
 //!    [`BalanceGains::replant_yaw_rad`] off in the plane) is planted again where it is.
 //! 2. **Anchoring**: the reference is moved (x, y, yaw) so that its stance soles sit on the
@@ -65,6 +68,11 @@ pub struct BalanceGains {
     pub contact_height_m: f64,
     /// See `contact_height_m` (m/s).
     pub contact_speed_m_s: f64,
+    /// A reference sole in stance leaves it once its lowest corner rises this far (m) above
+    /// where it was when its stance began, however slowly: a shuffling step that lifts a few
+    /// centimetres below `contact_speed_m_s` (the synthesized turns do) is a step; a foot
+    /// that tips onto its toe or heel is not.
+    pub contact_lift_m: f64,
     /// A measured stance sole below this height (m) and pressing on the ground with more
     /// than `touchdown_force_n` has touched down and carries weight.
     pub touchdown_height_m: f64,
@@ -132,6 +140,7 @@ impl Default for BalanceGains {
             max_tilt_rad: 0.2,
             contact_height_m: 0.05,
             contact_speed_m_s: 0.2,
+            contact_lift_m: 0.015,
             touchdown_height_m: 0.01,
             touchdown_force_n: 20.0,
             replant_m: 0.005,
@@ -175,6 +184,8 @@ pub struct BalanceTracker {
     leg_dofs: [Vec<usize>; 2],
     /// Reference sole positions at the last tick.
     prev_sole_ref: Option<[Vector3<f64>; 2]>,
+    /// Which reference soles are in stance.
+    stance: StanceDetector,
     /// The reference CoM's filtered velocity and acceleration (reference frame).
     ref_com: RefComFilter,
     /// The load share of each sole at the last tick.
@@ -322,6 +333,7 @@ impl BalanceTracker {
             force_dz: 0.0,
             ref_com: RefComFilter::default(),
             prev_sole_ref: None,
+            stance: StanceDetector::default(),
             leg_dofs: [
                 chain_dofs(model, find(g1_frames::LEFT_SOLE)),
                 chain_dofs(model, find(g1_frames::RIGHT_SOLE)),
@@ -400,6 +412,72 @@ pub fn distribute_zmp(
             ]
         }
         _ => Vec::new(),
+    }
+}
+
+/// The height (m) of the lowest corner of a sole's contact rectangle.
+fn lowest_corner_z(sole: &Isometry3<f64>) -> f64 {
+    let mut low = f64::INFINITY;
+    for (x, y) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+        let c = nalgebra::Point3::new(x * SOLE_HALF_LENGTH_M, y * SOLE_HALF_WIDTH_M, 0.0);
+        low = low.min(sole.transform_point(&c).z);
+    }
+    low
+}
+
+/// Which reference soles are in stance: a sole comes into stance when it is below
+/// [`BalanceGains::contact_height_m`] and slower than [`BalanceGains::contact_speed_m_s`],
+/// and leaves it when it is not, or once it has risen [`BalanceGains::contact_lift_m`] above
+/// the height at which its stance began (its lowest corner's); a sole that left stance
+/// comes back only below that band. The last stance sole stays in stance while it is low:
+/// a standing foot that wobbles in the clip (its speed crosses `contact_speed_m_s` on single
+/// ticks in the synthesized walks) is not a flight phase, and a tick without a stance sole
+/// plays the bare reference with plain PD (a kick to the swing leg) and forgets where the
+/// soles were planted.
+#[derive(Debug, Clone, Default)]
+struct StanceDetector {
+    /// The reference height (m) of each sole at which its stance began; none in swing.
+    began: [Option<f64>; 2],
+    /// The height (m) at which each swinging sole's last stance began.
+    floor: [Option<f64>; 2],
+}
+
+impl StanceDetector {
+    /// Takes the reference soles' poses and speeds of this tick; which are in stance.
+    fn update(
+        &mut self,
+        soles: &[Isometry3<f64>; 2],
+        speed: [f64; 2],
+        g: &BalanceGains,
+    ) -> [bool; 2] {
+        let was = self.began;
+        let z = soles.map(|p| p.translation.vector.z);
+        // the lift is the lowest corner's: a foot that tips onto its toe or heel (the
+        // retargeted box carry's squat raises a sole frame 2 cm so) still stands
+        let low = soles.map(|p| lowest_corner_z(&p));
+        for s in 0..2 {
+            let down = z[s] < g.contact_height_m && speed[s] < g.contact_speed_m_s;
+            let below_band = |z0: f64| low[s] < z0 + g.contact_lift_m;
+            self.began[s] = match was[s] {
+                Some(z0) if down && below_band(z0) => Some(z0),
+                Some(_) => None,
+                None if down && self.floor[s].map_or(true, below_band) => Some(low[s]),
+                None => None,
+            };
+        }
+        if self.began == [None, None] {
+            for s in 0..2 {
+                if z[s] < g.contact_height_m {
+                    self.began[s] = was[s];
+                }
+            }
+        }
+        for s in 0..2 {
+            if let (Some(z0), None) = (was[s], self.began[s]) {
+                self.floor[s] = Some(z0);
+            }
+        }
+        self.began.map(|b| b.is_some())
     }
 }
 
@@ -486,9 +564,10 @@ impl Tracker for BalanceTracker {
                 .map_or(0.0, |p| (sole_ref[s] - p[s]).norm() / self.control_dt)
         });
         self.prev_sole_ref = Some(sole_ref);
-        let stance: Vec<usize> = (0..2)
-            .filter(|&s| sole_ref[s].z < g.contact_height_m && sole_speed[s] < g.contact_speed_m_s)
-            .collect();
+        let in_stance =
+            self.stance
+                .update(&[0, 1].map(|s| fk_ref.poses[self.soles[s]]), sole_speed, &g);
+        let stance: Vec<usize> = (0..2).filter(|&s| in_stance[s]).collect();
         let com_ref_raw = model.center_of_mass(&fk_ref);
         self.ref_com
             .update(&com_ref_raw, self.control_dt, g.ref_filter_s);
@@ -585,13 +664,13 @@ impl Tracker for BalanceTracker {
             ));
             let mut prev: ([Isometry3<f64>; 2], f64) =
                 ([0, 1].map(|s| fk_ref.poses[self.soles[s]]), now);
+            // the stance ahead, by the same rule as now, from where it stands now
+            let mut stance_ahead = self.stance.clone();
             for a in &self.ahead {
                 let dt = (a.time - prev.1).max(1e-6);
-                let down = [0, 1].map(|s| {
-                    let p = a.soles[s].translation.vector;
-                    let speed = (p - prev.0[s].translation.vector).norm() / dt;
-                    p.z < g.contact_height_m && speed < g.contact_speed_m_s
-                });
+                let p = a.soles.map(|p| p.translation.vector);
+                let speed = [0, 1].map(|s| (p[s] - prev.0[s].translation.vector).norm() / dt);
+                let down = stance_ahead.update(&a.soles, speed, &g);
                 for s in 0..2 {
                     held[s] &= down[s];
                 }
@@ -992,6 +1071,133 @@ mod tests {
             "{:?} vs {right_ref}",
             solved[1]
         );
+    }
+
+    /// A sole pose at height `z` (m), pitched `pitch` (rad) about its toe edge's line.
+    fn sole_at(z: f64, pitch: f64) -> Isometry3<f64> {
+        let toe = Vector3::new(SOLE_HALF_LENGTH_M, 0.0, 0.0);
+        let r = UnitQuaternion::from_euler_angles(0.0, pitch, 0.0);
+        // the toe edge stays at height z: the origin is where the turned toe vector ends
+        let origin = Vector3::new(0.0, 0.0, z) + toe - r * toe;
+        Isometry3::from_parts(origin.into(), r)
+    }
+
+    #[test]
+    fn a_sole_leaves_stance_when_it_lifts_however_slowly_but_not_when_it_tips() {
+        let g = BalanceGains::default();
+        let dt = 0.02;
+        // the left sole rises flat at 0.05 m/s (below the 0.2 m/s speed rule) and comes down
+        // again; the right stands
+        let mut d = StanceDetector::default();
+        let mut left = Vec::new();
+        for k in 0..60 {
+            let z = 0.001 * (if k < 30 { k } else { 60 - k }) as f64;
+            left.push((
+                z,
+                d.update(&[sole_at(z, 0.0), sole_at(0.0, 0.0)], [0.05, 0.0], &g),
+            ));
+        }
+        let off = left
+            .iter()
+            .position(|(_, s)| !s[0])
+            .expect("the lift leaves stance");
+        let back = off
+            + left[off..]
+                .iter()
+                .position(|(_, s)| s[0])
+                .expect("and comes back");
+        assert!(
+            (left[off].0 - g.contact_lift_m).abs() < 1.5e-3 && left[off].0 < g.contact_height_m,
+            "left stance at {} m",
+            left[off].0
+        );
+        assert!(
+            left[back].0 < g.contact_lift_m,
+            "came back at {} m",
+            left[back].0
+        );
+        assert!(left.iter().all(|(_, s)| s[1]), "the right stood throughout");
+        // the left sole tips onto its toe (heel up to 0.3 rad: its frame 2.5 cm up), slowly:
+        // it stands
+        let mut d = StanceDetector::default();
+        for k in 0..30 {
+            let tipped = sole_at(0.0, 0.01 * k as f64);
+            let s = d.update(&[tipped, sole_at(0.0, 0.0)], [0.04, 0.0], &g);
+            assert!(
+                s[0],
+                "tipped {} rad: frame at {} m",
+                0.01 * k as f64,
+                tipped.translation.z
+            );
+        }
+        assert!(sole_at(0.0, 0.29).translation.z > g.contact_lift_m);
+    }
+
+    #[test]
+    fn the_last_standing_sole_stays_in_stance_through_a_wobble_but_not_in_flight() {
+        let g = BalanceGains::default();
+        let (up, down) = (sole_at(0.1, 0.0), sole_at(0.0, 0.0));
+        // single support: the standing sole's reference speed crosses the speed rule for a
+        // tick (as a synthesized walk's standing foot does)
+        let mut d = StanceDetector::default();
+        assert_eq!(d.update(&[down, up], [0.0, 0.5], &g), [true, false]);
+        assert_eq!(d.update(&[down, up], [0.25, 0.5], &g), [true, false]);
+        assert_eq!(d.update(&[down, up], [0.0, 0.5], &g), [true, false]);
+        // with the other sole standing, the fast one leaves stance (and is back once slow)
+        let mut d = StanceDetector::default();
+        d.update(&[down, down], [0.0, 0.0], &g);
+        assert_eq!(d.update(&[down, down], [0.25, 0.0], &g), [false, true]);
+        assert_eq!(d.update(&[down, down], [0.0, 0.0], &g), [true, true]);
+        // both soles off the ground: a flight phase, no stance
+        let mut d = StanceDetector::default();
+        d.update(&[down, up], [0.0, 0.5], &g);
+        assert_eq!(d.update(&[up, up], [0.5, 0.5], &g), [false, false]);
+    }
+
+    #[test]
+    fn a_wobble_of_the_standing_foot_is_balanced_not_played_with_plain_pd() {
+        // the reference stands on its left foot, the right lifted; for one tick its standing
+        // sole moves 6 mm (0.3 m/s). That tick is a balancing tick (its telemetry is written)
+        // with the left foot still planted, not the plain-PD fallback of a tick without a
+        // stance sole, which commands the bare reference
+        let (model, table) = load_g1().unwrap();
+        let stand = standing_configuration(&model, &table);
+        let mut lifted = stand.clone();
+        for (joint, delta) in [("right_hip_pitch_joint", -0.5), ("right_knee_joint", 1.0)] {
+            lifted.q[model.dof_index(joint).unwrap()] += delta;
+        }
+        let reference = |dx: f64| {
+            let mut config = lifted.clone();
+            config.base.translation.vector.x += dx;
+            Reference {
+                config,
+                qd: vec![0.0; model.ndof()],
+            }
+        };
+        let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
+        for k in 0..3 {
+            tr.command(&reference(0.0), &at_rest(k, stand.clone(), [320.0, 0.0]));
+        }
+        let wobble = reference(0.006);
+        let c = tr.command(&wobble, &at_rest(3, stand.clone(), [320.0, 0.0]));
+        let t = tr.telemetry().unwrap();
+        assert!(
+            (t.time - 0.06).abs() < 1e-9,
+            "telemetry of tick {}",
+            t.time / 0.02
+        );
+        assert_eq!((t.stance, t.planted), ([true, false], [true, false]));
+        assert_ne!(c.q, wobble.config.q, "the bare reference");
+        // the reference in the air (both soles 10 cm up): no stance, plain PD on it
+        let mut flying = lifted.clone();
+        flying.base.translation.vector.z += 0.1;
+        let flying = Reference {
+            config: flying,
+            qd: vec![0.0; model.ndof()],
+        };
+        let c = tr.command(&flying, &at_rest(4, stand.clone(), [320.0, 0.0]));
+        assert_eq!(c.q, flying.config.q);
+        assert!((tr.telemetry().unwrap().time - 0.06).abs() < 1e-9);
     }
 
     #[test]
