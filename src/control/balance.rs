@@ -1017,6 +1017,15 @@ mod tests {
         );
     }
 
+    /// `stand` with the right foot lifted 11 cm (hip pitch −0.5 rad, knee +1 rad).
+    fn right_foot_lifted(model: &RobotModel, stand: &Configuration) -> Configuration {
+        let mut lifted = stand.clone();
+        for (joint, delta) in [("right_hip_pitch_joint", -0.5), ("right_knee_joint", 1.0)] {
+            lifted.q[model.dof_index(joint).unwrap()] += delta;
+        }
+        lifted
+    }
+
     #[test]
     fn the_telemetry_shows_where_each_sole_was_sent_and_where_the_ik_put_it() {
         // standing on both feet, the reference lifts the right foot: the left is planted and
@@ -1025,10 +1034,7 @@ mod tests {
         // both
         let (model, table) = load_g1().unwrap();
         let stand = standing_configuration(&model, &table);
-        let mut lifted = stand.clone();
-        for (joint, delta) in [("right_hip_pitch_joint", -0.5), ("right_knee_joint", 1.0)] {
-            lifted.q[model.dof_index(joint).unwrap()] += delta;
-        }
+        let lifted = right_foot_lifted(&model, &stand);
         let fk_ref = model.forward_kinematics(&lifted);
         let fk_stand = model.forward_kinematics(&stand);
         let sole = |fk: &crate::robot::LinkPoses, name: &str| {
@@ -1162,10 +1168,7 @@ mod tests {
         // stance sole, which commands the bare reference
         let (model, table) = load_g1().unwrap();
         let stand = standing_configuration(&model, &table);
-        let mut lifted = stand.clone();
-        for (joint, delta) in [("right_hip_pitch_joint", -0.5), ("right_knee_joint", 1.0)] {
-            lifted.q[model.dof_index(joint).unwrap()] += delta;
-        }
+        let lifted = right_foot_lifted(&model, &stand);
         let reference = |dx: f64| {
             let mut config = lifted.clone();
             config.base.translation.vector.x += dx;
