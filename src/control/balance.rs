@@ -419,14 +419,21 @@ pub fn distribute_zmp(
     }
 }
 
+/// The corners of a sole's contact rectangle ([`SOLE_HALF_LENGTH_M`] x
+/// [`SOLE_HALF_WIDTH_M`], each half shrunk by `margin`), in the frame of `sole`'s parent.
+pub(crate) fn sole_corners(sole: &Isometry3<f64>, margin: f64) -> [nalgebra::Point3<f64>; 4] {
+    let hx = (SOLE_HALF_LENGTH_M - margin).max(0.0);
+    let hy = (SOLE_HALF_WIDTH_M - margin).max(0.0);
+    [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)]
+        .map(|(x, y)| sole.transform_point(&nalgebra::Point3::new(x, y, 0.0)))
+}
+
 /// The height (m) of the lowest corner of a sole's contact rectangle.
 fn lowest_corner_z(sole: &Isometry3<f64>) -> f64 {
-    let mut low = f64::INFINITY;
-    for (x, y) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
-        let c = nalgebra::Point3::new(x * SOLE_HALF_LENGTH_M, y * SOLE_HALF_WIDTH_M, 0.0);
-        low = low.min(sole.transform_point(&c).z);
-    }
-    low
+    sole_corners(sole, 0.0)
+        .iter()
+        .map(|c| c.z)
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Which reference soles are in stance: a sole comes into stance when it is below
@@ -440,9 +447,10 @@ fn lowest_corner_z(sole: &Isometry3<f64>) -> f64 {
 /// soles were planted.
 #[derive(Debug, Clone, Default)]
 struct StanceDetector {
-    /// The reference height (m) of each sole at which its stance began; none in swing.
+    /// The height (m) of each sole's lowest corner in the reference when its stance began;
+    /// none in swing.
     began: [Option<f64>; 2],
-    /// The height (m) at which each swinging sole's last stance began.
+    /// The same height of each swinging sole's last stance.
     floor: [Option<f64>; 2],
 }
 
@@ -1095,7 +1103,6 @@ mod tests {
     #[test]
     fn a_sole_leaves_stance_when_it_lifts_however_slowly_but_not_when_it_tips() {
         let g = BalanceGains::default();
-        let dt = 0.02;
         // the left sole rises flat at 0.05 m/s (below the 0.2 m/s speed rule) and comes down
         // again; the right stands
         let mut d = StanceDetector::default();

@@ -13,9 +13,9 @@
 //! `ċ = ω (ξ − c)`. The planned CoM leads the reference's by about `1/ω` ≈ 0.26 s and sways
 //! less; its ZMP is `p`, inside the support region by construction.
 
-use nalgebra::{Isometry3, Point3, Vector2};
+use nalgebra::{Isometry3, Vector2};
 
-use super::balance::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
+use super::balance::sole_corners;
 
 /// The desired ZMP of one look-ahead sample: the CoM's ground projection `com` kept inside
 /// the support region (the stance soles' contact rectangles, each shrunk by `margin`, and
@@ -24,15 +24,11 @@ pub fn support_zmp(com: Vector2<f64>, stance: &[Isometry3<f64>], margin: f64) ->
     if stance.is_empty() {
         return com;
     }
-    let hx = (SOLE_HALF_LENGTH_M - margin).max(0.0);
-    let hy = (SOLE_HALF_WIDTH_M - margin).max(0.0);
-    let mut corners = Vec::with_capacity(4 * stance.len());
-    for sole in stance {
-        for (x, y) in [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)] {
-            let w = sole.transform_point(&Point3::new(x, y, 0.0));
-            corners.push(Vector2::new(w.x, w.y));
-        }
-    }
+    let corners = stance
+        .iter()
+        .flat_map(|sole| sole_corners(sole, margin))
+        .map(|w| Vector2::new(w.x, w.y))
+        .collect();
     project_into_hull(&convex_hull(corners), com)
 }
 
@@ -180,6 +176,7 @@ impl ComPlanner {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::balance::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
     use nalgebra::UnitQuaternion;
 
     fn sole(x: f64, y: f64) -> Isometry3<f64> {
