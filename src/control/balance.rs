@@ -5,9 +5,10 @@
 //! Each tick:
 //! 1. **Contacts** from the reference: a sole comes into stance when its reference height is
 //!    below [`BalanceGains::contact_height_m`] and it is slower than
-//!    [`BalanceGains::contact_speed_m_s`], and leaves it when it is not or once it has lifted
-//!    [`BalanceGains::contact_lift_m`] (its lowest corner); the last stance sole stays while
-//!    it is low. A stance sole is *planted* (held where it touched down, flat) once the
+//!    [`BalanceGains::contact_speed_m_s`], and leaves it once it rises above that height, has
+//!    lifted [`BalanceGains::contact_lift_m`] (its lowest corner) or has slid
+//!    [`BalanceGains::contact_slide_m`] (every corner); the last stance sole stays while it is
+//!    low. A stance sole is *planted* (held where it touched down, flat) once the
 //!    measured sole is below [`BalanceGains::touchdown_height_m`] and its force sensor reads
 //!    more than [`BalanceGains::touchdown_force_n`]. A planted sole that
 //!    slips (still down and loaded, but more than [`BalanceGains::replant_m`] or
@@ -66,17 +67,26 @@ pub struct BalanceGains {
     pub k_tilt: f64,
     /// Largest attitude correction (rad).
     pub max_tilt_rad: f64,
-    /// A reference sole below this height (m) and slower than `contact_speed_m_s` is in
+    /// A reference sole below this height (m) and slower than `contact_speed_m_s` comes into
     /// stance (the paper's contact rule, on the sole; the height is generous because
-    /// retargeted clips often stand on a tilted foot).
+    /// retargeted clips often stand on a tilted foot); above it, it leaves stance.
     pub contact_height_m: f64,
-    /// See `contact_height_m` (m/s).
+    /// See `contact_height_m` (m/s). Only for coming into stance: a stance sole leaves by
+    /// `contact_lift_m` or `contact_slide_m`, not by its speed, because the generator's
+    /// references jitter a standing foot by up to 1.7 cm (0.86 m/s) from one tick to the
+    /// next.
     pub contact_speed_m_s: f64,
     /// A reference sole in stance leaves it once its lowest corner rises this far (m) above
     /// where it was when its stance began, however slowly: a shuffling step that lifts a few
     /// centimetres below `contact_speed_m_s` (the synthesized turns do) is a step; a foot
     /// that tips onto its toe or heel is not.
     pub contact_lift_m: f64,
+    /// A reference sole in stance leaves it once every corner of its contact rectangle has
+    /// moved this far (m, in the plane) from where it was when its stance began: the foot
+    /// slides or spins in the reference with no point of it fixed on the ground. A foot that
+    /// tips or pivots about a corner keeps that corner and stays; jitter that does not add up
+    /// stays.
+    pub contact_slide_m: f64,
     /// A measured stance sole below this height (m) and pressing on the ground with more
     /// than `touchdown_force_n` has touched down and carries weight.
     pub touchdown_height_m: f64,
@@ -145,6 +155,7 @@ impl Default for BalanceGains {
             contact_height_m: 0.05,
             contact_speed_m_s: 0.2,
             contact_lift_m: 0.015,
+            contact_slide_m: 0.005,
             touchdown_height_m: 0.01,
             touchdown_force_n: 20.0,
             replant_m: 0.005,
@@ -438,9 +449,10 @@ fn lowest_corner_z(sole: &Isometry3<f64>) -> f64 {
 
 /// Which reference soles are in stance: a sole comes into stance when it is below
 /// [`BalanceGains::contact_height_m`] and slower than [`BalanceGains::contact_speed_m_s`],
-/// and leaves it when it is not, or once it has risen [`BalanceGains::contact_lift_m`] above
-/// the height at which its stance began (its lowest corner's); a sole that left stance
-/// comes back only below that band. The last stance sole stays in stance while it is low:
+/// and leaves it when it rises above that height, once it has risen
+/// [`BalanceGains::contact_lift_m`] above the height at which its stance began (its lowest
+/// corner's), or once every corner has slid [`BalanceGains::contact_slide_m`] from where it
+/// was then; a sole that left stance comes back only below that band. The last stance sole stays in stance while it is low:
 /// a standing foot that wobbles in the clip (its speed crosses `contact_speed_m_s` on single
 /// ticks in the synthesized walks) is not a flight phase, and a tick without a stance sole
 /// plays the bare reference with plain PD (a kick to the swing leg) and forgets where the
@@ -450,6 +462,8 @@ struct StanceDetector {
     /// The height (m) of each sole's lowest corner in the reference when its stance began;
     /// none in swing.
     began: [Option<f64>; 2],
+    /// Where each stance sole's corners were (x, y) when its stance began.
+    began_corners: [[Vector2<f64>; 4]; 2],
     /// The same height of each swinging sole's last stance.
     floor: [Option<f64>; 2],
 }
@@ -468,12 +482,24 @@ impl StanceDetector {
         // retargeted box carry's squat raises a sole frame 2 cm so) still stands
         let low = soles.map(|p| lowest_corner_z(&p));
         for s in 0..2 {
-            let down = z[s] < g.contact_height_m && speed[s] < g.contact_speed_m_s;
+            let low_enough = z[s] < g.contact_height_m;
             let below_band = |z0: f64| low[s] < z0 + g.contact_lift_m;
+            let corners = sole_corners(&soles[s], 0.0).map(|c| c.coords.xy());
+            // the least any corner has moved: a sole that tips or pivots about a corner has
+            // not slid
+            let slide = (0..4)
+                .map(|k| (corners[k] - self.began_corners[s][k]).norm())
+                .fold(f64::INFINITY, f64::min);
             self.began[s] = match was[s] {
-                Some(z0) if down && below_band(z0) => Some(z0),
+                Some(z0) if low_enough && below_band(z0) && slide < g.contact_slide_m => Some(z0),
                 Some(_) => None,
-                None if down && self.floor[s].map_or(true, below_band) => Some(low[s]),
+                None if low_enough
+                    && speed[s] < g.contact_speed_m_s
+                    && self.floor[s].map_or(true, below_band) =>
+                {
+                    self.began_corners[s] = corners;
+                    Some(low[s])
+                }
                 None => None,
             };
         }
@@ -1150,25 +1176,66 @@ mod tests {
         assert!(sole_at(0.0, 0.29).translation.z > g.contact_lift_m);
     }
 
+    /// A flat sole on the ground at (x, y), turned `yaw` about its centre.
+    fn sole_on_ground(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Vector3::new(x, y, 0.0).into(),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
+    }
+
     #[test]
     fn the_last_standing_sole_stays_in_stance_through_a_wobble_but_not_in_flight() {
         let g = BalanceGains::default();
         let (up, down) = (sole_at(0.1, 0.0), sole_at(0.0, 0.0));
-        // single support: the standing sole's reference speed crosses the speed rule for a
-        // tick (as a synthesized walk's standing foot does)
+        let slid = sole_on_ground(0.006, 0.0, 0.0);
+        // single support: the standing sole slides 6 mm in the reference for a tick (as a
+        // synthesized walk's standing foot does) and comes back
         let mut d = StanceDetector::default();
         assert_eq!(d.update(&[down, up], [0.0, 0.5], &g), [true, false]);
-        assert_eq!(d.update(&[down, up], [0.25, 0.5], &g), [true, false]);
-        assert_eq!(d.update(&[down, up], [0.0, 0.5], &g), [true, false]);
-        // with the other sole standing, the fast one leaves stance (and is back once slow)
+        assert_eq!(d.update(&[slid, up], [0.3, 0.5], &g), [true, false]);
+        assert_eq!(d.update(&[down, up], [0.3, 0.5], &g), [true, false]);
+        // with the other sole standing, the sliding one leaves stance (and is back once slow)
         let mut d = StanceDetector::default();
         d.update(&[down, down], [0.0, 0.0], &g);
-        assert_eq!(d.update(&[down, down], [0.25, 0.0], &g), [false, true]);
-        assert_eq!(d.update(&[down, down], [0.0, 0.0], &g), [true, true]);
+        assert_eq!(d.update(&[slid, down], [0.3, 0.0], &g), [false, true]);
+        assert_eq!(d.update(&[slid, down], [0.0, 0.0], &g), [true, true]);
         // both soles off the ground: a flight phase, no stance
         let mut d = StanceDetector::default();
         d.update(&[down, up], [0.0, 0.5], &g);
         assert_eq!(d.update(&[up, up], [0.5, 0.5], &g), [false, false]);
+    }
+
+    #[test]
+    fn a_stance_sole_leaves_when_it_slides_or_spins_not_when_it_jitters_or_pivots() {
+        let g = BalanceGains::default();
+        let still = sole_on_ground(0.0, -0.2, 0.0);
+        let run = |path: &dyn Fn(usize) -> Isometry3<f64>, speed: f64| -> Option<usize> {
+            let mut d = StanceDetector::default();
+            d.update(&[path(0), still], [0.0, 0.0], &g);
+            (1..50).find(|&k| !d.update(&[path(k), still], [speed, 0.0], &g)[0])
+        };
+        // the generator's jitter: ±4 mm from tick to tick (0.4 m/s, twice the speed that
+        // brings a sole into stance), not adding up: it stands
+        let jitter = |k: usize| sole_on_ground(if k % 2 == 1 { 0.004 } else { 0.0 }, 0.0, 0.0);
+        assert_eq!(run(&jitter, 0.4), None);
+        // a slow slide (1 mm a tick, 0.05 m/s) leaves once it has gone 5 mm
+        let slide = |k: usize| sole_on_ground(0.001 * k as f64, 0.0, 0.0);
+        let off = run(&slide, 0.05).expect("the slide leaves stance");
+        assert!(
+            (0.001 * off as f64 - g.contact_slide_m).abs() < 1.5e-3,
+            "{off}"
+        );
+        // a spin about the sole's centre moves every corner: it leaves
+        let spin = |k: usize| sole_on_ground(0.0, 0.0, 0.01 * k as f64);
+        assert!(run(&spin, 0.05).is_some());
+        // a pivot about the heel's outer corner keeps that corner: it stands
+        let heel = Vector3::new(-SOLE_HALF_LENGTH_M, -SOLE_HALF_WIDTH_M, 0.0);
+        let pivot = |k: usize| {
+            let r = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.01 * k as f64);
+            Isometry3::from_parts((heel - r * heel).into(), r)
+        };
+        assert_eq!(run(&pivot, 0.05), None);
     }
 
     #[test]
