@@ -452,11 +452,11 @@ fn lowest_corner_z(sole: &Isometry3<f64>) -> f64 {
 /// and leaves it when it rises above that height, once it has risen
 /// [`BalanceGains::contact_lift_m`] above the height at which its stance began (its lowest
 /// corner's), or once every corner has slid [`BalanceGains::contact_slide_m`] from where it
-/// was then; a sole that left stance comes back only below that band. The last stance sole stays in stance while it is low:
-/// a standing foot that wobbles in the clip (its speed crosses `contact_speed_m_s` on single
-/// ticks in the synthesized walks) is not a flight phase, and a tick without a stance sole
-/// plays the bare reference with plain PD (a kick to the swing leg) and forgets where the
-/// soles were planted.
+/// was then; a sole that left stance comes back only below that band. The last stance sole
+/// stays in stance while it is low: a standing foot that wobbles or slides a few
+/// millimetres in the clip (the synthesized walks' do) is not a flight phase, and a tick
+/// without a stance sole plays the bare reference with plain PD (a kick to the swing leg)
+/// and forgets where the soles were planted.
 #[derive(Debug, Clone, Default)]
 struct StanceDetector {
     /// The height (m) of each sole's lowest corner in the reference when its stance began;
