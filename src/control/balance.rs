@@ -439,12 +439,9 @@ pub(crate) fn sole_corners(sole: &Isometry3<f64>, margin: f64) -> [nalgebra::Poi
         .map(|(x, y)| sole.transform_point(&nalgebra::Point3::new(x, y, 0.0)))
 }
 
-/// The height (m) of the lowest corner of a sole's contact rectangle.
-fn lowest_corner_z(sole: &Isometry3<f64>) -> f64 {
-    sole_corners(sole, 0.0)
-        .iter()
-        .map(|c| c.z)
-        .fold(f64::INFINITY, f64::min)
+/// The height (m) of the lowest of a sole's contact-rectangle corners.
+fn lowest_corner_z(corners: &[nalgebra::Point3<f64>; 4]) -> f64 {
+    corners.iter().map(|c| c.z).fold(f64::INFINITY, f64::min)
 }
 
 /// Which reference soles are in stance: a sole comes into stance when it is below
@@ -480,11 +477,12 @@ impl StanceDetector {
         let z = soles.map(|p| p.translation.vector.z);
         // the lift is the lowest corner's: a foot that tips onto its toe or heel (the
         // retargeted box carry's squat raises a sole frame 2 cm so) still stands
-        let low = soles.map(|p| lowest_corner_z(&p));
+        let corners = soles.map(|p| sole_corners(&p, 0.0));
+        let low = corners.map(|c| lowest_corner_z(&c));
         for s in 0..2 {
             let low_enough = z[s] < g.contact_height_m;
             let below_band = |z0: f64| low[s] < z0 + g.contact_lift_m;
-            let corners = sole_corners(&soles[s], 0.0).map(|c| c.coords.xy());
+            let corners = corners[s].map(|c| c.coords.xy());
             // the least any corner has moved: a sole that tips or pivots about a corner has
             // not slid
             let slide = (0..4)
@@ -1176,19 +1174,11 @@ mod tests {
         assert!(sole_at(0.0, 0.29).translation.z > g.contact_lift_m);
     }
 
-    /// A flat sole on the ground at (x, y), turned `yaw` about its centre.
-    fn sole_on_ground(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
-        Isometry3::from_parts(
-            Vector3::new(x, y, 0.0).into(),
-            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
-        )
-    }
-
     #[test]
     fn the_last_standing_sole_stays_in_stance_through_a_wobble_but_not_in_flight() {
         let g = BalanceGains::default();
         let (up, down) = (sole_at(0.1, 0.0), sole_at(0.0, 0.0));
-        let slid = sole_on_ground(0.006, 0.0, 0.0);
+        let slid = sole_pose(0.006, 0.0, 0.0);
         // single support: the standing sole slides 6 mm in the reference for a tick (as a
         // synthesized walk's standing foot does) and comes back
         let mut d = StanceDetector::default();
@@ -1209,7 +1199,7 @@ mod tests {
     #[test]
     fn a_stance_sole_leaves_when_it_slides_or_spins_not_when_it_jitters_or_pivots() {
         let g = BalanceGains::default();
-        let still = sole_on_ground(0.0, -0.2, 0.0);
+        let still = sole_pose(0.0, -0.2, 0.0);
         let run = |path: &dyn Fn(usize) -> Isometry3<f64>, speed: f64| -> Option<usize> {
             let mut d = StanceDetector::default();
             d.update(&[path(0), still], [0.0, 0.0], &g);
@@ -1217,17 +1207,17 @@ mod tests {
         };
         // the generator's jitter: ±4 mm from tick to tick (0.4 m/s, twice the speed that
         // brings a sole into stance), not adding up: it stands
-        let jitter = |k: usize| sole_on_ground(if k % 2 == 1 { 0.004 } else { 0.0 }, 0.0, 0.0);
+        let jitter = |k: usize| sole_pose(if k % 2 == 1 { 0.004 } else { 0.0 }, 0.0, 0.0);
         assert_eq!(run(&jitter, 0.4), None);
         // a slow slide (1 mm a tick, 0.05 m/s) leaves once it has gone 5 mm
-        let slide = |k: usize| sole_on_ground(0.001 * k as f64, 0.0, 0.0);
+        let slide = |k: usize| sole_pose(0.001 * k as f64, 0.0, 0.0);
         let off = run(&slide, 0.05).expect("the slide leaves stance");
         assert!(
             (0.001 * off as f64 - g.contact_slide_m).abs() < 1.5e-3,
             "{off}"
         );
         // a spin about the sole's centre moves every corner: it leaves
-        let spin = |k: usize| sole_on_ground(0.0, 0.0, 0.01 * k as f64);
+        let spin = |k: usize| sole_pose(0.0, 0.0, 0.01 * k as f64);
         assert!(run(&spin, 0.05).is_some());
         // a pivot about the heel's outer corner keeps that corner: it stands
         let heel = Vector3::new(-SOLE_HALF_LENGTH_M, -SOLE_HALF_WIDTH_M, 0.0);
