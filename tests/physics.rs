@@ -259,6 +259,56 @@ fn standing_feet_measure_the_weight_under_the_soles() {
     }
 }
 
+#[test]
+fn foot_sensors_filter_a_landing_s_impact_but_keep_its_impulse() {
+    use wbumi::robot::standing::standing_configuration;
+    use wbumi::sim::FOOT_SENSOR_TIME_CONSTANT_S;
+    let (model, table) = load_g1().unwrap();
+    let mut init = standing_configuration(&model, &table);
+    init.base.translation.vector.z += 0.03;
+    let config = SimConfig::accurate();
+    let mut sim = RobotSim::new(&model, &table, &config, &init).unwrap();
+    let mut tracker = PdTracker::new(&model, &table, GravityFeedForward::Stance);
+    use wbumi::control::Tracker;
+    let reference = wbumi::motion::Reference {
+        config: init.clone(),
+        qd: vec![0.0; model.ndof()],
+    };
+    // drop the robot 3 cm onto its feet and compare one step's contact impulses (what the
+    // ground pushed) with the sensors' reading, over 0.3 s
+    let (mut raw_max, mut sensed_max) = (0.0f64, 0.0f64);
+    let (mut raw_impulse, mut sensed_impulse) = (0.0, 0.0);
+    let mut sensed = 0.0;
+    for _ in 0..150 {
+        let m = sim.measure();
+        sim.apply_command(&tracker.command(&reference, &m));
+        sim.step().unwrap();
+        let raw: f64 = sim.ground_contacts().iter().map(|c| c.normal_force_n).sum();
+        sensed = sim.foot_contacts().iter().map(|f| f.normal_force_n).sum();
+        raw_max = raw_max.max(raw);
+        sensed_max = sensed_max.max(sensed);
+        raw_impulse += raw * config.dt;
+        sensed_impulse += sensed * config.dt;
+    }
+    let weight = model.total_mass() * 9.81;
+    // the landing's peak (4.8 kN in one 2 ms step, 15 weights) reads as less than half
+    assert!(
+        raw_max > 5.0 * weight && sensed_max < 0.5 * raw_max,
+        "peak {raw_max} N in one step, sensed {sensed_max} N"
+    );
+    // but no impulse is lost: what the sensors have not yet shown is the filter's charge,
+    // time constant x reading
+    let held = FOOT_SENSOR_TIME_CONSTANT_S * sensed;
+    assert!(
+        (raw_impulse - sensed_impulse - held).abs() < 0.02 * raw_impulse,
+        "impulse {raw_impulse} N s, sensed {sensed_impulse} + {held} N s"
+    );
+    assert!(
+        (sensed - weight).abs() < 0.05 * weight,
+        "{sensed} N vs {weight} N"
+    );
+}
+
 /// The first clip of `category` among the synthesizer's clips of `seed`.
 fn synth_clip(seed: u64, category: &str) -> wbumi::motion::Motion {
     let (model, table) = load_g1().unwrap();

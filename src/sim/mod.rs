@@ -238,7 +238,19 @@ pub struct RobotSim {
     scene: scene::SceneState,
     /// The body carrying each sole frame (left, right), for foot contact forces.
     foot_bodies: Option<[RigidBodyHandle; 2]>,
+    /// The foot force sensors' filtered readings: per foot, the normal force (N) and its
+    /// moment about the world origin (N·m, `Σ p f`), see [`FOOT_SENSOR_TIME_CONSTANT_S`].
+    foot_sensor: [(f64, Vector3<f64>); 2],
 }
+
+/// Time constant (s) of the first-order filter on the foot force readings
+/// ([`RobotSim::foot_contacts`]). One physics step's contact impulses are no sensor
+/// reading: as a new contact point comes in, a 2 ms step can carry 1300 N on one sole and
+/// the next none while the robot stands on it; the balance tracker's force difference
+/// control, fed such a spike, moved the soles 2 cm apart in one tick and bounced the robot
+/// off the floor. A foot force sensor filters (a 16 Hz low pass here), and the 50 Hz control
+/// samples the filtered signal.
+pub const FOOT_SENSOR_TIME_CONSTANT_S: f64 = 0.01;
 
 impl RobotSim {
     /// Builds the world with the robot standing in `initial` (zero velocity).
@@ -477,6 +489,7 @@ impl RobotSim {
             steps: 0,
             scene: scene::SceneState::default(),
             foot_bodies: None,
+            foot_sensor: [(0.0, Vector3::zeros()); 2],
         };
         let sole_body = |name: &str| {
             model
@@ -519,6 +532,7 @@ impl RobotSim {
 
     /// Teleports the robot to `cfg` with zero velocity.
     pub fn set_configuration(&mut self, cfg: &Configuration) {
+        self.foot_sensor = [(0.0, Vector3::zeros()); 2];
         let Some(&h0) = self.dof_handles.first() else {
             let root = self.bodies[0].handle;
             self.world.bodies[root].set_position(to_pose(&cfg.base), true);
@@ -619,6 +633,7 @@ impl RobotSim {
         if !self.scene.objects.is_empty() {
             self.update_scene_collisions();
         }
+        self.update_foot_sensor();
         let root = &self.world.bodies[self.bodies[0].handle];
         let p = root.translation();
         let v = root.linvel();
@@ -673,26 +688,38 @@ impl RobotSim {
         }
     }
 
-    /// Normal force and centre of pressure of each foot's ground contacts in the last step
-    /// (what foot force sensors would measure).
+    /// Normal force and centre of pressure of each foot's ground contacts, as foot force
+    /// sensors measure them: filtered over the last steps with
+    /// [`FOOT_SENSOR_TIME_CONSTANT_S`].
     pub fn foot_contacts(&self) -> [crate::control::FootContact; 2] {
-        let mut feet = [crate::control::FootContact::default(); 2];
+        self.foot_sensor
+            .map(|(force, moment)| crate::control::FootContact {
+                normal_force_n: force,
+                cop: if force > 0.0 {
+                    moment / force
+                } else {
+                    Vector3::zeros()
+                },
+            })
+    }
+
+    /// Folds the last step's foot contact forces into the filtered sensor readings.
+    fn update_foot_sensor(&mut self) {
         let Some(handles) = self.foot_bodies else {
-            return feet;
+            return;
         };
-        let mut moment = [Vector3::zeros(); 2];
+        let mut now = [(0.0, Vector3::zeros()); 2];
         self.for_each_ground_contact(|body, position, force| {
             if let Some(foot) = handles.iter().position(|h| Some(*h) == body) {
-                feet[foot].normal_force_n += force;
-                moment[foot] += position * force;
+                now[foot].0 += force;
+                now[foot].1 += position * force;
             }
         });
-        for (foot, m) in feet.iter_mut().zip(moment) {
-            if foot.normal_force_n > 0.0 {
-                foot.cop = m / foot.normal_force_n;
-            }
+        let a = 1.0 - (-self.config.dt / FOOT_SENSOR_TIME_CONSTANT_S).exp();
+        for (sensor, (force, moment)) in self.foot_sensor.iter_mut().zip(now) {
+            sensor.0 += a * (force - sensor.0);
+            sensor.1 += a * (moment - sensor.1);
         }
-        feet
     }
 
     /// Calls `visit(body, world position, normal force N)` for every robot-ground contact
