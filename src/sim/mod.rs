@@ -245,11 +245,11 @@ pub struct RobotSim {
 
 /// Time constant (s) of the first-order filter on the foot force readings
 /// ([`RobotSim::foot_contacts`]). One physics step's contact impulses are no sensor
-/// reading: as a new contact point comes in, a 2 ms step can carry 1300 N on one sole and
-/// the next none while the robot stands on it; the balance tracker's force difference
-/// control, fed such a spike, moved the soles 2 cm apart in one tick and bounced the robot
-/// off the floor. A foot force sensor filters (a 16 Hz low pass here), and the 50 Hz control
-/// samples the filtered signal.
+/// reading: as a new contact point comes in, one 2 ms step can carry 1300 N on a sole and
+/// the step a control tick later none, while the robot stands on it; the balance tracker's
+/// force difference control, fed such a spike, moved the soles 2 cm apart in one tick and
+/// bounced the robot off the floor. A foot force sensor filters (a 16 Hz low pass here), and
+/// the 50 Hz control samples the filtered signal.
 pub const FOOT_SENSOR_TIME_CONSTANT_S: f64 = 0.01;
 
 impl RobotSim {
