@@ -483,13 +483,16 @@ impl StanceDetector {
             let low_enough = z[s] < g.contact_height_m;
             let below_band = |z0: f64| low[s] < z0 + g.contact_lift_m;
             let corners = corners[s].map(|c| c.coords.xy());
-            // the least any corner has moved: a sole that tips or pivots about a corner has
-            // not slid
-            let slide = (0..4)
-                .map(|k| (corners[k] - self.began_corners[s][k]).norm())
-                .fold(f64::INFINITY, f64::min);
+            // the least any corner has moved since the stance began: a sole that tips or
+            // pivots about a corner has not slid
+            let slid = || {
+                (0..4)
+                    .map(|k| (corners[k] - self.began_corners[s][k]).norm())
+                    .fold(f64::INFINITY, f64::min)
+                    >= g.contact_slide_m
+            };
             self.began[s] = match was[s] {
-                Some(z0) if low_enough && below_band(z0) && slide < g.contact_slide_m => Some(z0),
+                Some(z0) if low_enough && below_band(z0) && !slid() => Some(z0),
                 Some(_) => None,
                 None if low_enough
                     && speed[s] < g.contact_speed_m_s
