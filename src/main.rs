@@ -1,8 +1,8 @@
 //! The `wbumi` command line: parses arguments and calls the library.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use wbumi::bench::physics;
@@ -146,6 +146,11 @@ enum Cmd {
         /// Tracker.
         #[arg(long, value_enum, default_value = "pd")]
         tracker: TrackerKind,
+        /// Gains of the balance tracker (a TOML file of `BalanceGains` fields; the ones it
+        /// leaves out keep their defaults): a suite's `[balance_gains]`, to reproduce its
+        /// rollouts.
+        #[arg(long)]
+        balance_gains: Option<PathBuf>,
         /// Record to this MCAP file.
         #[arg(long)]
         mcap: Option<PathBuf>,
@@ -182,6 +187,12 @@ enum Cmd {
         /// Record the K worst rollouts of each cell to <out>/recordings/ (MCAP; .rrd too with the `rerun` feature).
         #[arg(long, default_value_t = 0)]
         record_worst: usize,
+        /// Gains of the balance tracker (a TOML file of `BalanceGains` fields; the ones it
+        /// leaves out keep their defaults), in place of the suite's `[balance_gains]`; they
+        /// are written to summary.json with the suite. Only for a suite with `tracker =
+        /// "balance"`.
+        #[arg(long)]
+        balance_gains: Option<PathBuf>,
     },
     /// Compare two bench summaries (summary.json, or their folders): per-cell deltas, regressions flagged.
     Compare {
@@ -493,6 +504,7 @@ fn record_worst_rollouts(
                     table,
                     sim: &sim,
                     tracker: spec.tracker,
+                    balance_gains: spec.balance_gains.as_ref(),
                     scenario: &scenario,
                     variant: &variant,
                     seed: r.seed,
@@ -513,6 +525,19 @@ fn record_worst_rollouts(
         }
     }
     Ok(())
+}
+
+/// Reads a TOML file of balance gains (the fields it leaves out keep their defaults) and
+/// checks them.
+fn read_balance_gains(path: &Path) -> Result<BalanceGains> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let gains = toml::from_str::<BalanceGains>(&text)
+        .with_context(|| format!("{}: not balance gains", path.display()))?;
+    gains
+        .check()
+        .map_err(|(field, message)| anyhow!("{}: {field}: {message}", path.display()))?;
+    Ok(gains)
 }
 
 fn load_default() -> Result<(RobotModel, ActuatorTable)> {
@@ -718,11 +743,16 @@ fn main() -> Result<()> {
             seed,
             physics,
             tracker,
+            balance_gains,
             mcap,
             rerun,
             rerun_spawn,
             json,
         } => {
+            let gains = balance_gains
+                .as_deref()
+                .map(read_balance_gains)
+                .transpose()?;
             let (model, table) = load_default()?;
             let scenario = wbumi::scenario::find_scenario(&scenario)?;
             let variant = wbumi::deploy::Variant::named(&variant)?;
@@ -734,6 +764,7 @@ fn main() -> Result<()> {
                 table: &table,
                 sim: &sim,
                 tracker,
+                balance_gains: gains.as_ref(),
                 scenario: &scenario,
                 variant: &variant,
                 seed: rollout_seed,
@@ -774,10 +805,17 @@ fn main() -> Result<()> {
             out,
             baseline,
             record_worst,
+            balance_gains,
         } => {
             use wbumi::bench::suite as bs;
             let (model, table) = load_default()?;
             let mut spec = bs::SuiteSpec::find(&suite)?;
+            if let Some(path) = &balance_gains {
+                spec.balance_gains = Some(read_balance_gains(path)?);
+                spec.check_balance_gains().map_err(|(field, message)| {
+                    anyhow!("--balance-gains {}: {field}: {message}", path.display())
+                })?;
+            }
             if let Some(n) = rollouts {
                 spec.rollouts = n;
             }
@@ -1365,12 +1403,7 @@ fn main() -> Result<()> {
             let cfg = SimConfig::preset(&physics)
                 .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
             let gains = match &balance_gains {
-                Some(path) => {
-                    let text = std::fs::read_to_string(path)
-                        .with_context(|| format!("reading {}", path.display()))?;
-                    toml::from_str::<BalanceGains>(&text)
-                        .with_context(|| format!("{}: not balance gains", path.display()))?
-                }
+                Some(path) => read_balance_gains(path)?,
                 None => BalanceGains::default(),
             };
             let mut files = Vec::new();

@@ -58,6 +58,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         seed: 7,
         physics: "fast".into(),
         tracker: TrackerKind::Pd,
+        balance_gains: None,
         tolerance: Tolerance::default(),
     };
     let a = run_suite(&spec, &model, &table, 1, &|_, _| {}).unwrap();
@@ -132,6 +133,7 @@ fn replay_runs_a_scenario_clip_and_fails_cleanly_without_one() {
         table: &table,
         sim: &sim,
         tracker: TrackerKind::Pd,
+        balance_gains: None,
         scenario,
         variant: &replay,
         seed: 1,
@@ -171,6 +173,7 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
         seed: 3,
         physics: "fast".into(),
         tracker: TrackerKind::Pd,
+        balance_gains: None,
         tolerance: Tolerance::default(),
     };
     let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
@@ -180,4 +183,78 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
     }
     let report = wbumi::bench::suite::report_markdown(&run.summary, None);
     assert!(report.contains("FID vs the recorded motion"), "{report}");
+}
+
+/// A suite's `[balance_gains]` (or `bench --balance-gains`) reach the balance tracker of
+/// every rollout and are written with the suite to summary.json and REPORT.md; a misspelled,
+/// non-finite or misplaced gain is refused naming it.
+#[test]
+fn a_suites_balance_gains_reach_the_tracker_and_its_files() {
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-gains-{}", std::process::id()));
+    let scenarios = short_scenarios(&dir.join("scenarios"));
+    let suite = |extra: &str, tracker: &str| {
+        let path = dir.join("suite.toml");
+        let text = format!(
+            "name = \"gains\"\nscenarios = [{:?}]\nvariants = [\"ik\"]\nrollouts = 1\n\
+             physics = \"fast\"\ntracker = \"{tracker}\"\n{extra}",
+            scenarios[0]
+        );
+        std::fs::write(&path, text).unwrap();
+        SuiteSpec::find(path.to_str().unwrap())
+    };
+    // the planner off: the one gain set, the others keep their defaults
+    let spec = suite("[balance_gains]\nlook_ahead_s = 0.0\n", "balance").unwrap();
+    let gains = spec.balance_gains.clone().unwrap();
+    assert_eq!(gains.look_ahead_s, 0.0);
+    assert_eq!(gains.k_dcm, wbumi::control::BalanceGains::default().k_dcm);
+    let with = run_suite(&spec, &model, &table, 1, &|_, _| {}).unwrap();
+    let without = run_suite(
+        &SuiteSpec {
+            balance_gains: None,
+            ..spec.clone()
+        },
+        &model,
+        &table,
+        1,
+        &|_, _| {},
+    )
+    .unwrap();
+    let ee = |r: &wbumi::bench::suite::SuiteRun| r.rollouts[0].metrics.as_ref().unwrap().ee_pos_cm;
+    assert!(
+        ee(&with) != ee(&without),
+        "the gains changed nothing: EE {} cm both",
+        ee(&with)
+    );
+    let out = dir.join("results");
+    write_results(&out, &with).unwrap();
+    let back = wbumi::bench::suite::read_summary(&out.join("summary.json")).unwrap();
+    assert_eq!(back.suite.balance_gains, Some(gains));
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    assert!(
+        report.contains("tracker `balance` with `look_ahead_s = 0.0`"),
+        "{report}"
+    );
+    // refused, naming the gain (or the table)
+    for (extra, tracker, named) in [
+        ("[balance_gains]\nk_dmc = 1.0\n", "balance", "k_dmc"),
+        (
+            "[balance_gains]\nk_dcm = nan\n",
+            "balance",
+            "balance_gains.k_dcm",
+        ),
+        (
+            "[balance_gains]\nforce_decay_s = 0.0\n",
+            "balance",
+            "balance_gains.force_decay_s",
+        ),
+        ("[balance_gains]\nk_dcm = 1.0\n", "pd", "balance_gains"),
+    ] {
+        let e = suite(extra, tracker).unwrap_err().to_string();
+        assert!(
+            e.contains(named) && e.contains("suite.toml"),
+            "{extra}: {e}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

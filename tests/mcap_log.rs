@@ -128,6 +128,7 @@ fn a_recorded_rollout_has_every_channel() {
         table: &table,
         sim: &sim,
         tracker: TrackerKind::Pd,
+        balance_gains: None,
         scenario: &scenario,
         variant: &variant,
         seed: 1,

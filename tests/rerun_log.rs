@@ -66,6 +66,7 @@ fn a_rollout_is_recorded_to_rrd() {
         table: &table,
         sim: &sim,
         tracker: TrackerKind::Pd,
+        balance_gains: None,
         scenario: &scenario,
         variant: &variant,
         seed: 3,

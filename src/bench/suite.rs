@@ -67,6 +67,11 @@ pub struct SuiteSpec {
     /// Tracker.
     #[serde(default = "default_tracker")]
     pub tracker: TrackerKind,
+    /// Gains of the balance tracker (a `[balance_gains]` table of
+    /// [`crate::control::BalanceGains`] fields; the ones it leaves out keep their defaults);
+    /// none: the defaults. Only with `tracker = "balance"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub balance_gains: Option<crate::control::BalanceGains>,
     /// Regression tolerances for `wbumi compare` and the CI gate.
     #[serde(default)]
     pub tolerance: Tolerance,
@@ -146,7 +151,30 @@ impl SuiteSpec {
                 format!("unknown preset \"{}\"", spec.physics),
             ));
         }
+        spec.check_balance_gains()
+            .map_err(|(field, message)| bad(&field, message))?;
         Ok(spec)
+    }
+
+    /// Whether the suite's balance gains fit its tracker and are valid
+    /// ([`crate::control::BalanceGains::check`]); the error is (field, what is wrong).
+    pub fn check_balance_gains(&self) -> Result<(), (String, String)> {
+        let Some(g) = &self.balance_gains else {
+            return Ok(());
+        };
+        if self.tracker != TrackerKind::Balance {
+            return Err((
+                "balance_gains".into(),
+                format!(
+                    "set, but the tracker is `{}`, not `balance`",
+                    serde_json::to_string(&self.tracker)
+                        .unwrap_or_default()
+                        .trim_matches('"')
+                ),
+            ));
+        }
+        g.check()
+            .map_err(|(field, message)| (format!("balance_gains.{field}"), message))
     }
 }
 
@@ -347,6 +375,12 @@ pub fn run_suite(
     threads: usize,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SuiteRun, SuiteError> {
+    spec.check_balance_gains()
+        .map_err(|(field, message)| SuiteError::Invalid {
+            file: PathBuf::from(format!("suite {}", spec.name)),
+            field,
+            message,
+        })?;
     let scenarios: Vec<Scenario> = spec
         .scenarios
         .iter()
@@ -401,6 +435,7 @@ pub fn run_suite(
                     table,
                     sim: &sim,
                     tracker: spec.tracker,
+                    balance_gains: spec.balance_gains.as_ref(),
                     scenario: sc,
                     variant: &variants[vi],
                     seed: rollout_seed(spec.seed, &sc.name, i),
@@ -551,6 +586,32 @@ pub const PAPER_SHELF_TABLE: [(&str, [&str; 4]); 5] = [
     ),
 ];
 
+/// The tracker's name in backticks, with the balance gains that differ from the defaults
+/// when the suite sets them (`` `balance` with `k_dcm = 0.8` ``).
+fn tracker_label(spec: &SuiteSpec) -> String {
+    let name = serde_json::to_string(&spec.tracker).unwrap_or_default();
+    let mut label = format!("`{}`", name.trim_matches('"'));
+    if let Some(g) = &spec.balance_gains {
+        let (Ok(serde_json::Value::Object(set)), Ok(serde_json::Value::Object(default))) = (
+            serde_json::to_value(g),
+            serde_json::to_value(crate::control::BalanceGains::default()),
+        ) else {
+            return label;
+        };
+        let changed: Vec<String> = set
+            .iter()
+            .filter(|(k, v)| default.get(*k) != Some(*v))
+            .map(|(k, v)| format!("{k} = {v}"))
+            .collect();
+        if changed.is_empty() {
+            label.push_str(" (its default gains)");
+        } else {
+            label.push_str(&format!(" with `{}`", changed.join(", ")));
+        }
+    }
+    label
+}
+
 /// `REPORT.md`: per scenario the paper's table layout (metric rows, method columns,
 /// mean ± std, lowest mean in bold), then success rates with 95 % intervals.
 pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> String {
@@ -559,8 +620,8 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
     let _ = writeln!(s, "# wbumi bench: suite `{}`\n", spec.name);
     let _ = writeln!(
         s,
-        "{} rollouts per cell; physics `{}`, tracker `{}`, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks (up to a fall), then mean ± sample std across rollouts; lowest mean in bold. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none). Where a scenario has a recorded motion, FID compares the clip features (frozen encoder `models/fid`) of the rollouts' executed motions with the clip's (a point mass: FID = ‖μ − f_clip‖² + tr Σ).\n",
-        spec.rollouts, spec.physics, serde_json::to_string(&spec.tracker).unwrap_or_default().trim_matches('"'), spec.seed, summary.version
+        "{} rollouts per cell; physics `{}`, tracker {}, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks (up to a fall), then mean ± sample std across rollouts; lowest mean in bold. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none). Where a scenario has a recorded motion, FID compares the clip features (frozen encoder `models/fid`) of the rollouts' executed motions with the clip's (a point mass: FID = ‖μ − f_clip‖² + tr Σ).\n",
+        spec.rollouts, spec.physics, tracker_label(spec), spec.seed, summary.version
     );
     let mut scenarios: Vec<&str> = Vec::new();
     for c in &summary.cells {
@@ -987,6 +1048,7 @@ mod tests {
             seed: 0,
             physics: "fast".into(),
             tracker: TrackerKind::Pd,
+            balance_gains: None,
             tolerance: Tolerance::default(),
         };
         let base = SuiteSummary {

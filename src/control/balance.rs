@@ -176,6 +176,36 @@ impl Default for BalanceGains {
     }
 }
 
+impl BalanceGains {
+    /// Checks that every gain is a finite, non-negative number and that the offset decay
+    /// time `force_decay_s` is positive; the error is (field, what is wrong).
+    pub fn check(&self) -> Result<(), (String, String)> {
+        let fields = match serde_json::to_value(self) {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => return Err(("*".into(), "gains do not serialize".into())),
+        };
+        for (name, value) in fields {
+            // a non-finite float serializes as null
+            let v = value.as_f64().unwrap_or(f64::NAN);
+            if !(v.is_finite() && v >= 0.0) {
+                let got = if value.is_null() {
+                    "a non-finite number".to_string()
+                } else {
+                    value.to_string()
+                };
+                return Err((name, format!("must be finite and non-negative, got {got}")));
+            }
+        }
+        if self.force_decay_s <= 0.0 {
+            return Err((
+                "force_decay_s".into(),
+                format!("must be positive, got {}", self.force_decay_s),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The balancing tracker.
 pub struct BalanceTracker {
     model: RobotModel,

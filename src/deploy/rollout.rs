@@ -9,7 +9,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::{EePlanner, ReferenceSource, ReferenceStream, Variant};
-use crate::control::{make_tracker, GravityFeedForward, JointCommand, MeasuredState, TrackerKind};
+use crate::control::{
+    make_tracker_with_gains, BalanceGains, GravityFeedForward, JointCommand, MeasuredState,
+    TrackerKind,
+};
 use crate::generator::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::generator::ik_reference::IkGenerator;
 use crate::generator::{
@@ -38,6 +41,8 @@ pub struct RolloutSetup<'a> {
     pub sim: &'a SimConfig,
     /// The tracker.
     pub tracker: TrackerKind,
+    /// The balance tracker's gains (none: the defaults; the other trackers ignore them).
+    pub balance_gains: Option<&'a BalanceGains>,
     /// The scenario.
     pub scenario: &'a Scenario,
     /// The method.
@@ -390,12 +395,14 @@ fn rollout_inner(
             setup.sim.dt, control_dt
         ));
     }
-    let mut tracker = make_tracker(
+    let default_gains = BalanceGains::default();
+    let mut tracker = make_tracker_with_gains(
         setup.tracker,
         model,
         setup.table,
         GravityFeedForward::Stance,
         control_dt,
+        setup.balance_gains.unwrap_or(&default_gains),
     )
     .map_err(|e| e.to_string())?;
     let mut sim =
