@@ -749,6 +749,9 @@ fn main() -> Result<()> {
             rerun_spawn,
             json,
         } => {
+            if balance_gains.is_some() && tracker != TrackerKind::Balance {
+                bail!("--balance-gains: the gains of the balance tracker, but --tracker is not balance");
+            }
             let gains = balance_gains
                 .as_deref()
                 .map(read_balance_gains)
