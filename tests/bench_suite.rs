@@ -258,3 +258,54 @@ fn a_suites_balance_gains_reach_the_tracker_and_its_files() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A suite built in code (or changed after it was read) is checked like a suite file: an
+/// unknown variant or physics preset, or no rollouts, is an error naming the field, not a
+/// panic.
+#[test]
+fn a_suite_built_in_code_is_checked_before_it_runs() {
+    let (model, table) = load_g1().unwrap();
+    let good = SuiteSpec {
+        name: "code".into(),
+        scenarios: vec!["drawer_close".into()],
+        variants: vec!["ik".into()],
+        rollouts: 1,
+        seed: 0,
+        physics: "fast".into(),
+        tracker: TrackerKind::Pd,
+        balance_gains: None,
+        tolerance: Tolerance::default(),
+    };
+    for (spec, field) in [
+        (
+            SuiteSpec {
+                variants: vec!["ik".into(), "nope".into()],
+                ..good.clone()
+            },
+            "variants[1]",
+        ),
+        (
+            SuiteSpec {
+                physics: "turbo".into(),
+                ..good.clone()
+            },
+            "physics",
+        ),
+        (
+            SuiteSpec {
+                rollouts: 0,
+                ..good.clone()
+            },
+            "rollouts",
+        ),
+    ] {
+        let e = match run_suite(&spec, &model, &table, 1, &|_, _| {}) {
+            Ok(_) => panic!("{field}: the suite ran"),
+            Err(e) => e.to_string(),
+        };
+        assert!(
+            e.contains("suite code") && e.contains(field),
+            "{field}: {e}"
+        );
+    }
+}

@@ -131,8 +131,16 @@ impl SuiteSpec {
             file: file.clone(),
             message: e.to_string().trim_end().to_string(),
         })?;
+        spec.validate(&file)?;
+        Ok(spec)
+    }
+
+    /// Checks the suite's fields (at least one rollout and scenario, known variants and
+    /// physics preset, balance gains that fit the tracker); errors name `file` and the field.
+    pub fn validate(&self, file: &Path) -> Result<(), SuiteError> {
+        let spec = self;
         let bad = |field: &str, message: String| SuiteError::Invalid {
-            file: file.clone(),
+            file: file.to_path_buf(),
             field: field.into(),
             message,
         };
@@ -152,8 +160,7 @@ impl SuiteSpec {
             ));
         }
         spec.check_balance_gains()
-            .map_err(|(field, message)| bad(&field, message))?;
-        Ok(spec)
+            .map_err(|(field, message)| bad(&field, message))
     }
 
     /// Whether the suite's balance gains fit its tracker and are valid
@@ -375,12 +382,8 @@ pub fn run_suite(
     threads: usize,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SuiteRun, SuiteError> {
-    spec.check_balance_gains()
-        .map_err(|(field, message)| SuiteError::Invalid {
-            file: PathBuf::from(format!("suite {}", spec.name)),
-            field,
-            message,
-        })?;
+    // a spec built in code, or changed after it was read, is checked as a file is
+    spec.validate(Path::new(&format!("suite {}", spec.name)))?;
     let scenarios: Vec<Scenario> = spec
         .scenarios
         .iter()
