@@ -138,28 +138,27 @@ impl SuiteSpec {
     /// Checks the suite's fields (at least one rollout and scenario, known variants and
     /// physics preset, balance gains that fit the tracker); errors name `file` and the field.
     pub fn validate(&self, file: &Path) -> Result<(), SuiteError> {
-        let spec = self;
         let bad = |field: &str, message: String| SuiteError::Invalid {
             file: file.to_path_buf(),
             field: field.into(),
             message,
         };
-        if spec.rollouts == 0 {
+        if self.rollouts == 0 {
             return Err(bad("rollouts", "must be at least 1".into()));
         }
-        if spec.scenarios.is_empty() {
+        if self.scenarios.is_empty() {
             return Err(bad("scenarios", "must name at least one scenario".into()));
         }
-        for (i, v) in spec.variants.iter().enumerate() {
+        for (i, v) in self.variants.iter().enumerate() {
             Variant::named(v).map_err(|e| bad(&format!("variants[{i}]"), e.to_string()))?;
         }
-        if SimConfig::preset(&spec.physics).is_none() {
+        if SimConfig::preset(&self.physics).is_none() {
             return Err(bad(
                 "physics",
-                format!("unknown preset \"{}\"", spec.physics),
+                format!("unknown preset \"{}\"", self.physics),
             ));
         }
-        spec.check_balance_gains()
+        self.check_balance_gains()
             .map_err(|(field, message)| bad(&field, message))
     }
 
@@ -174,9 +173,7 @@ impl SuiteSpec {
                 "balance_gains".into(),
                 format!(
                     "set, but the tracker is `{}`, not `balance`",
-                    serde_json::to_string(&self.tracker)
-                        .unwrap_or_default()
-                        .trim_matches('"')
+                    tracker_name(self.tracker)
                 ),
             ));
         }
@@ -589,11 +586,16 @@ pub const PAPER_SHELF_TABLE: [(&str, [&str; 4]); 5] = [
     ),
 ];
 
+/// A tracker's name as suite files spell it (`pd`, `balance`).
+fn tracker_name(tracker: TrackerKind) -> String {
+    let quoted = serde_json::to_string(&tracker).unwrap_or_default();
+    quoted.trim_matches('"').to_string()
+}
+
 /// The tracker's name in backticks, with the balance gains that differ from the defaults
 /// when the suite sets them (`` `balance` with `k_dcm = 0.8` ``).
 fn tracker_label(spec: &SuiteSpec) -> String {
-    let name = serde_json::to_string(&spec.tracker).unwrap_or_default();
-    let mut label = format!("`{}`", name.trim_matches('"'));
+    let mut label = format!("`{}`", tracker_name(spec.tracker));
     if let Some(g) = &spec.balance_gains {
         let (Ok(serde_json::Value::Object(set)), Ok(serde_json::Value::Object(default))) = (
             serde_json::to_value(g),
