@@ -7,10 +7,11 @@
 //!    below [`BalanceGains::contact_height_m`] and it is slower than
 //!    [`BalanceGains::contact_speed_m_s`], and leaves it once it rises above that height, has
 //!    lifted [`BalanceGains::contact_lift_m`] (its lowest corner) or has slid
-//!    [`BalanceGains::contact_slide_m`] (every corner); the last stance sole stays while it is
-//!    low. A stance sole is *planted* (held where it touched down, flat) once the
-//!    measured sole is below [`BalanceGains::touchdown_height_m`] and its force sensor reads
-//!    more than [`BalanceGains::touchdown_force_n`]. A planted sole that
+//!    [`BalanceGains::contact_slide_m`] (every corner) while it carries little of the
+//!    reference's weight ([`BalanceGains::contact_slide_share`]); the last stance sole
+//!    stays while it is low. A stance sole is *planted* (held where it touched down, flat)
+//!    once the measured sole is below [`BalanceGains::touchdown_height_m`] and its force
+//!    sensor reads more than [`BalanceGains::touchdown_force_n`]. A planted sole that
 //!    slips (still down and loaded, but more than [`BalanceGains::replant_m`] or
 //!    [`BalanceGains::replant_yaw_rad`] off in the plane) is planted again where it is.
 //! 2. **Anchoring**: the reference is moved (x, y, yaw) so that its stance soles sit on the
@@ -87,6 +88,16 @@ pub struct BalanceGains {
     /// tips or pivots about a corner keeps that corner and stays; jitter that does not add up
     /// stays.
     pub contact_slide_m: f64,
+    /// A sole that slides (`contact_slide_m`) leaves stance only while it carries less than
+    /// this share of the reference's weight (by where the reference CoM projects on the
+    /// segment between the soles; a sole standing alone carries all of it): a walk's
+    /// shuffling step slides an unloaded foot, a dancer twists on a loaded one. Measured
+    /// (accurate physics, against 1.0, every slide): g1_moves clips played 12 s fall 48 of 59
+    /// against 53 (seconds played 346 against 288); 81 upright and 81 rolling synthesized
+    /// walks, 39 quasi-static clips unchanged (21, 0, 0 falls; every value from 0.15 to 0.4
+    /// alike); the `ci-balance` suite at 12 rollouts per cell upright 190 -> 202 of 240,
+    /// successes 82 -> 91, but `loco_pnp`'s `wbumi` cells upright 29 -> 22 of 36.
+    pub contact_slide_share: f64,
     /// A measured stance sole below this height (m) and pressing on the ground with more
     /// than `touchdown_force_n` has touched down and carries weight.
     pub touchdown_height_m: f64,
@@ -156,6 +167,7 @@ impl Default for BalanceGains {
             contact_speed_m_s: 0.2,
             contact_lift_m: 0.015,
             contact_slide_m: 0.005,
+            contact_slide_share: 0.25,
             touchdown_height_m: 0.01,
             touchdown_force_n: 20.0,
             replant_m: 0.005,
@@ -479,11 +491,12 @@ fn lowest_corner_z(corners: &[nalgebra::Point3<f64>; 4]) -> f64 {
 /// and leaves it when it rises above that height, once it has risen
 /// [`BalanceGains::contact_lift_m`] above the height at which its stance began (its lowest
 /// corner's), or once every corner has slid [`BalanceGains::contact_slide_m`] from where it
-/// was then; a sole that left stance comes back only below that band. The last stance sole
-/// stays in stance while it is low: a standing foot that wobbles or slides a few
-/// millimetres in the clip (the synthesized walks' do) is not a flight phase, and a tick
-/// without a stance sole plays the bare reference with plain PD (a kick to the swing leg)
-/// and forgets where the soles were planted.
+/// was then while it carries less than [`BalanceGains::contact_slide_share`] of the
+/// reference's weight; a sole that left stance comes back only below that band. The last
+/// stance sole stays in stance while it is low: a standing foot that wobbles or slides a
+/// few millimetres in the clip (the synthesized walks' do) is not a flight phase, and a
+/// tick without a stance sole plays the bare reference with plain PD (a kick to the swing
+/// leg) and forgets where the soles were planted.
 #[derive(Debug, Clone, Default)]
 struct StanceDetector {
     /// The height (m) of each sole's lowest corner in the reference when its stance began;
@@ -501,9 +514,23 @@ impl StanceDetector {
         &mut self,
         soles: &[Isometry3<f64>; 2],
         speed: [f64; 2],
+        com: Vector2<f64>,
         g: &BalanceGains,
     ) -> [bool; 2] {
         let was = self.began;
+        // the reference's weight share of each sole: by where its CoM projects between the
+        // two stance soles; a sole standing alone carries all of it
+        let share = |s: usize| -> f64 {
+            if was[1 - s].is_none() {
+                return 1.0;
+            }
+            let c0 = soles[s].translation.vector.xy();
+            let d = soles[1 - s].translation.vector.xy() - c0;
+            if d.norm_squared() < 1e-9 {
+                return 0.5;
+            }
+            1.0 - ((com - c0).dot(&d) / d.norm_squared()).clamp(0.0, 1.0)
+        };
         let z = soles.map(|p| p.translation.vector.z);
         // the lift is the lowest corner's: a foot that tips onto its toe or heel (the
         // retargeted box carry's squat raises a sole frame 2 cm so) still stands
@@ -516,10 +543,11 @@ impl StanceDetector {
             // the least any corner has moved since the stance began: a sole that tips or
             // pivots about a corner has not slid
             let slid = || {
-                (0..4)
-                    .map(|k| (corners[k] - self.began_corners[s][k]).norm())
-                    .fold(f64::INFINITY, f64::min)
-                    >= g.contact_slide_m
+                share(s) < g.contact_slide_share
+                    && (0..4)
+                        .map(|k| (corners[k] - self.began_corners[s][k]).norm())
+                        .fold(f64::INFINITY, f64::min)
+                        >= g.contact_slide_m
             };
             self.began[s] = match was[s] {
                 Some(z0) if low_enough && below_band(z0) && !slid() => Some(z0),
@@ -633,11 +661,14 @@ impl Tracker for BalanceTracker {
                 .map_or(0.0, |p| (sole_ref[s] - p[s]).norm() / self.control_dt)
         });
         self.prev_sole_ref = Some(sole_ref);
-        let in_stance =
-            self.stance
-                .update(&[0, 1].map(|s| fk_ref.poses[self.soles[s]]), sole_speed, &g);
-        let stance: Vec<usize> = (0..2).filter(|&s| in_stance[s]).collect();
         let com_ref_raw = model.center_of_mass(&fk_ref);
+        let in_stance = self.stance.update(
+            &[0, 1].map(|s| fk_ref.poses[self.soles[s]]),
+            sole_speed,
+            com_ref_raw.xy(),
+            &g,
+        );
+        let stance: Vec<usize> = (0..2).filter(|&s| in_stance[s]).collect();
         self.ref_com
             .update(&com_ref_raw, self.control_dt, g.ref_filter_s);
         if stance.is_empty() {
@@ -739,7 +770,7 @@ impl Tracker for BalanceTracker {
                 let dt = (a.time - prev.1).max(1e-6);
                 let p = a.soles.map(|p| p.translation.vector);
                 let speed = [0, 1].map(|s| (p[s] - prev.0[s].translation.vector).norm() / dt);
-                let down = stance_ahead.update(&a.soles, speed, &g);
+                let down = stance_ahead.update(&a.soles, speed, a.com, &g);
                 for s in 0..2 {
                     held[s] &= down[s];
                 }
@@ -1168,7 +1199,12 @@ mod tests {
             let z = 0.001 * (if k < 30 { k } else { 60 - k }) as f64;
             left.push((
                 z,
-                d.update(&[sole_at(z, 0.0), sole_at(0.0, 0.0)], [0.05, 0.0], &g),
+                d.update(
+                    &[sole_at(z, 0.0), sole_at(0.0, 0.0)],
+                    [0.05, 0.0],
+                    Vector2::zeros(),
+                    &g,
+                ),
             ));
         }
         let off = left
@@ -1196,7 +1232,12 @@ mod tests {
         let mut d = StanceDetector::default();
         for k in 0..30 {
             let tipped = sole_at(0.0, 0.01 * k as f64);
-            let s = d.update(&[tipped, sole_at(0.0, 0.0)], [0.04, 0.0], &g);
+            let s = d.update(
+                &[tipped, sole_at(0.0, 0.0)],
+                [0.04, 0.0],
+                Vector2::zeros(),
+                &g,
+            );
             assert!(
                 s[0],
                 "tipped {} rad: frame at {} m",
@@ -1214,30 +1255,44 @@ mod tests {
         let slid = sole_pose(0.006, 0.0, 0.0);
         // single support: the standing sole slides 6 mm in the reference for a tick (as a
         // synthesized walk's standing foot does) and comes back
+        let c = Vector2::zeros();
         let mut d = StanceDetector::default();
-        assert_eq!(d.update(&[down, up], [0.0, 0.5], &g), [true, false]);
-        assert_eq!(d.update(&[slid, up], [0.3, 0.5], &g), [true, false]);
-        assert_eq!(d.update(&[down, up], [0.3, 0.5], &g), [true, false]);
-        // with the other sole standing, the sliding one leaves stance (and is back once slow)
+        assert_eq!(d.update(&[down, up], [0.0, 0.5], c, &g), [true, false]);
+        assert_eq!(d.update(&[slid, up], [0.3, 0.5], c, &g), [true, false]);
+        assert_eq!(d.update(&[down, up], [0.3, 0.5], c, &g), [true, false]);
+        // with the other sole standing and carrying the weight, the sliding one leaves
+        // stance (and is back once slow)
+        let right = sole_pose(0.0, -0.2, 0.0);
+        let on_right = Vector2::new(0.0, -0.2);
         let mut d = StanceDetector::default();
-        d.update(&[down, down], [0.0, 0.0], &g);
-        assert_eq!(d.update(&[slid, down], [0.3, 0.0], &g), [false, true]);
-        assert_eq!(d.update(&[slid, down], [0.0, 0.0], &g), [true, true]);
+        d.update(&[down, right], [0.0, 0.0], on_right, &g);
+        assert_eq!(
+            d.update(&[slid, right], [0.3, 0.0], on_right, &g),
+            [false, true]
+        );
+        assert_eq!(
+            d.update(&[slid, right], [0.0, 0.0], on_right, &g),
+            [true, true]
+        );
         // both soles off the ground: a flight phase, no stance
         let mut d = StanceDetector::default();
-        d.update(&[down, up], [0.0, 0.5], &g);
-        assert_eq!(d.update(&[up, up], [0.5, 0.5], &g), [false, false]);
+        d.update(&[down, up], [0.0, 0.5], c, &g);
+        assert_eq!(d.update(&[up, up], [0.5, 0.5], c, &g), [false, false]);
     }
 
     #[test]
     fn a_stance_sole_leaves_when_it_slides_or_spins_not_when_it_jitters_or_pivots() {
         let g = BalanceGains::default();
         let still = sole_pose(0.0, -0.2, 0.0);
-        let run = |path: &dyn Fn(usize) -> Isometry3<f64>, speed: f64| -> Option<usize> {
+        // the weight on the still sole: the moving one carries none of it
+        let on_still = Vector2::new(0.0, -0.2);
+        let run_with = |path: &dyn Fn(usize) -> Isometry3<f64>, speed: f64, com: Vector2<f64>| {
             let mut d = StanceDetector::default();
-            d.update(&[path(0), still], [0.0, 0.0], &g);
-            (1..50).find(|&k| !d.update(&[path(k), still], [speed, 0.0], &g)[0])
+            d.update(&[path(0), still], [0.0, 0.0], com, &g);
+            (1..50).find(|&k| !d.update(&[path(k), still], [speed, 0.0], com, &g)[0])
         };
+        let run =
+            |path: &dyn Fn(usize) -> Isometry3<f64>, speed: f64| run_with(path, speed, on_still);
         // the generator's jitter: ±4 mm from tick to tick (0.4 m/s, twice the speed that
         // brings a sole into stance), not adding up: it stands
         let jitter = |k: usize| sole_pose(if k % 2 == 1 { 0.004 } else { 0.0 }, 0.0, 0.0);
@@ -1252,6 +1307,14 @@ mod tests {
         // a spin about the sole's centre moves every corner: it leaves
         let spin = |k: usize| sole_pose(0.0, 0.0, 0.01 * k as f64);
         assert!(run(&spin, 0.05).is_some());
+        // a sole that carries weight in the reference (here 3/4 of it: the CoM a quarter of
+        // the way to the still sole) slides or spins in place: it stands (a dancer's twist)
+        let loaded = Vector2::new(0.0, -0.05);
+        assert_eq!(run_with(&slide, 0.05, loaded), None);
+        assert_eq!(run_with(&spin, 0.05, loaded), None);
+        // ... and leaves once the weight has passed to the other sole
+        let light = Vector2::new(0.0, -0.16);
+        assert!(run_with(&slide, 0.05, light).is_some());
         // a pivot about the heel's outer corner keeps that corner: it stands
         let heel = Vector3::new(-SOLE_HALF_LENGTH_M, -SOLE_HALF_WIDTH_M, 0.0);
         let pivot = |k: usize| {
