@@ -83,8 +83,9 @@ pub struct BalanceGains {
     /// that tips onto its toe or heel is not.
     pub contact_lift_m: f64,
     /// A reference sole in stance leaves it once every corner of its contact rectangle has
-    /// moved this far (m, in the plane) from where it was when its stance began: the foot
-    /// slides or spins in the reference with no point of it fixed on the ground. A foot that
+    /// moved this far (m, in the plane) from where it was when its stance began, while it
+    /// carries little weight (`contact_slide_share`): the foot slides or spins in the
+    /// reference with no point of it fixed on the ground. A foot that
     /// tips or pivots about a corner keeps that corner and stays; jitter that does not add up
     /// stays.
     pub contact_slide_m: f64,
