@@ -431,6 +431,17 @@ fn clamp_to_sole(sole: &Isometry3<f64>, p: Vector2<f64>, margin: f64) -> Vector2
     Vector2::new(w.x, w.y)
 }
 
+/// Where `p` projects on the segment from `c0` to `c1`: 0 at `c0`, 1 at `c1`, clamped to
+/// the segment; 0.5 when the two points coincide.
+fn segment_fraction(c0: Vector2<f64>, c1: Vector2<f64>, p: Vector2<f64>) -> f64 {
+    let d = c1 - c0;
+    if d.norm_squared() > 1e-9 {
+        ((p - c0).dot(&d) / d.norm_squared()).clamp(0.0, 1.0)
+    } else {
+        0.5
+    }
+}
+
 /// Splits the weight between the stance soles for a desired ZMP `zmp`: two soles share it
 /// by where `zmp` projects on the segment between them (each sole's centre of pressure
 /// takes the rest of the offset, inside its rectangle); one sole carries all of it with
@@ -450,11 +461,7 @@ pub fn distribute_zmp(
             let c0 = p0.translation.vector.xy();
             let c1 = p1.translation.vector.xy();
             let d = c1 - c0;
-            let s = if d.norm_squared() > 1e-9 {
-                ((zmp - c0).dot(&d) / d.norm_squared()).clamp(0.0, 1.0)
-            } else {
-                0.5
-            };
+            let s = segment_fraction(c0, c1, zmp);
             let rest = zmp - (c0 + d * s);
             vec![
                 SoleLoad {
@@ -525,12 +532,11 @@ impl StanceDetector {
             if was[1 - s].is_none() {
                 return 1.0;
             }
-            let c0 = soles[s].translation.vector.xy();
-            let d = soles[1 - s].translation.vector.xy() - c0;
-            if d.norm_squared() < 1e-9 {
-                return 0.5;
-            }
-            1.0 - ((com - c0).dot(&d) / d.norm_squared()).clamp(0.0, 1.0)
+            1.0 - segment_fraction(
+                soles[s].translation.vector.xy(),
+                soles[1 - s].translation.vector.xy(),
+                com,
+            )
         };
         let z = soles.map(|p| p.translation.vector.z);
         // the lift is the lowest corner's: a foot that tips onto its toe or heel (the
