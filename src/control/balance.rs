@@ -48,7 +48,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 use super::pd::{loaded_stance_torques, SoleLoad};
 use super::preview::{support_zmp, ComPlanner};
 use super::{JointCommand, MeasuredState, Reference, Tracker};
-use crate::generator::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
+use crate::generator::ik::{legs_serve_tasks, IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
 
 /// Gains and thresholds of the balancing tracker (a TOML table of them may leave any out:
@@ -354,18 +354,7 @@ impl BalanceTracker {
             },
         )?;
         // the upper body follows the reference (posture weight 1.0); the legs serve the tasks
-        ik.posture_scale = model
-            .dof_joints
-            .iter()
-            .map(|&j| {
-                let n = &model.joints[j].name;
-                if n.contains("hip") || n.contains("knee") || n.contains("ankle") {
-                    1.0
-                } else {
-                    1e8
-                }
-            })
-            .collect();
+        ik.posture_scale = legs_serve_tasks(model, 1e8);
         let find = |f: &str| {
             model
                 .link_index(f)

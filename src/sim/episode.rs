@@ -382,8 +382,67 @@ pub fn stand(
     )
 }
 
+/// A sole of a clip's first frame whose frame origin is below this height (m) stands: the
+/// replay starts with it flat on the ground (the balancing tracker's contact height).
+pub const START_STANCE_HEIGHT_M: f64 = 0.05;
+
+/// A clip's first frame made standable: `cfg` (on the ground, see [`ground_height_offset`])
+/// with every sole whose origin is below [`START_STANCE_HEIGHT_M`] put flat on the ground
+/// where it stands (x, y, yaw) by the whole-body IK, moving the legs and the base only (the
+/// upper body, the pelvis orientation and the horizontal CoM kept), then set on the
+/// ground again. Retargeted clips stand on pitched feet (g1_moves: 0.1-0.3 rad toes down,
+/// the other sole up to 4 cm above the ground): played from the frame as it is, the robot
+/// starts on one toe and drops. `cfg` unchanged when no sole stands or the IK fails.
+pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration {
+    use crate::generator::ik::{legs_serve_tasks, IkSolver, IkTargets, IkWeights, SoleTarget};
+    use crate::robot::g1_frames;
+    let fk = model.forward_kinematics(cfg);
+    let soles = [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|n| model.link_index(n));
+    let [Some(left), Some(right)] = soles else {
+        return cfg.clone();
+    };
+    let targets = [left, right].map(|l| {
+        let p = fk.poses[l];
+        if p.translation.vector.z < START_STANCE_HEIGHT_M {
+            let t = p.translation.vector;
+            SoleTarget::Stance(Isometry3::from_parts(
+                nalgebra::Translation3::new(t.x, t.y, 0.0),
+                nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, p.rotation.euler_angles().2),
+            ))
+        } else {
+            SoleTarget::Swing(p)
+        }
+    });
+    if !targets.iter().any(|t| matches!(t, SoleTarget::Stance(_))) {
+        return cfg.clone();
+    }
+    let Ok(mut ik) = IkSolver::new(model, cfg.q.clone(), IkWeights::default()) else {
+        return cfg.clone();
+    };
+    // the upper body keeps its pose; the legs (and the base) stand the feet flat
+    ik.posture_scale = legs_serve_tasks(model, 1e8);
+    let goal = IkTargets {
+        hands: [None, None],
+        soles: targets,
+        pelvis_rotation: Some(cfg.base.rotation),
+        pelvis_height: None,
+        pelvis_min_height: None,
+        com_xy: Some(model.center_of_mass(&fk).xy()),
+        posture: Some(cfg.q.clone()),
+    };
+    // a long frame: the joint velocity limits do not bind
+    match ik.solve_frame(cfg, 10.0, &goal, 30) {
+        Ok(mut c) if c.q.iter().all(|v| v.is_finite()) => {
+            c.base.translation.vector.z += ground_height_offset(model, &c);
+            c
+        }
+        _ => cfg.clone(),
+    }
+}
+
 /// PD-tracks a clip from its first frame (root lifted or lowered so the lowest sole touches
-/// the ground; the offset is applied to the whole reference).
+/// the ground; the offset is applied to the whole reference), started from
+/// [`standable_start`].
 pub fn replay(
     model: &RobotModel,
     table: &ActuatorTable,
@@ -408,6 +467,7 @@ pub fn replay_observed(
     let mut initial = motion.frame(0);
     let dz = ground_height_offset(model, &initial);
     initial.base.translation.vector.z += dz;
+    let initial = standable_start(model, &initial);
     let reference = |t: f64| {
         let mut r = motion.reference(t);
         r.config.base.translation.vector.z += dz;
@@ -419,4 +479,68 @@ pub fn replay_observed(
         model, table, sim_config, tracker, &initial, &reference, true, &o, observer,
     )?;
     Ok((s, dz))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::{g1_frames, load_g1, standing::standing_configuration};
+
+    #[test]
+    fn a_replay_starts_with_its_standing_soles_flat_on_the_ground() {
+        // the standing pose, the left foot pitched toes down 0.25 rad and the right knee
+        // bent so that the right sole is off the ground, set on the ground: the robot stands
+        // on the left toe
+        let (model, table) = load_g1().unwrap();
+        let mut cfg = standing_configuration(&model, &table);
+        let d = |n: &str| model.dof_index(n).unwrap();
+        cfg.q[d("left_ankle_pitch_joint")] += 0.25;
+        cfg.q[d("right_knee_joint")] += 0.1;
+        cfg.q[d("left_shoulder_pitch_joint")] = -0.8;
+        cfg.base.translation.vector.z += ground_height_offset(&model, &cfg);
+        let soles =
+            [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|n| model.link_index(n).unwrap());
+        let tilt = |p: &Isometry3<f64>| (p.rotation * Vector3::z()).z.clamp(-1.0, 1.0).acos();
+        let fk = model.forward_kinematics(&cfg);
+        let right_up = fk.poses[soles[1]].translation.vector.z;
+        assert!(tilt(&fk.poses[soles[0]]) > 0.2, "the left foot is pitched");
+        assert!(
+            right_up > 0.005 && right_up < START_STANCE_HEIGHT_M,
+            "right sole at {right_up}"
+        );
+        let start = standable_start(&model, &cfg);
+        let fk_start = model.forward_kinematics(&start);
+        for (s, &l) in soles.iter().enumerate() {
+            let p = fk_start.poses[l];
+            assert!(tilt(&p) < 0.01, "sole {s} tilts {} rad", tilt(&p));
+            // flat and on the ground where it stood in the plane
+            assert!(
+                p.translation.vector.z.abs() < 2e-3,
+                "sole {s} at z {}",
+                p.translation.vector.z
+            );
+            let moved = (p.translation.vector.xy() - fk.poses[l].translation.vector.xy()).norm();
+            assert!(moved < 0.03, "sole {s} moved {moved} m in the plane");
+        }
+        // the upper body, the pelvis orientation and the CoM are kept
+        for (k, &j) in model.dof_joints.iter().enumerate() {
+            let n = &model.joints[j].name;
+            if !(n.contains("hip") || n.contains("knee") || n.contains("ankle")) {
+                assert!((start.q[k] - cfg.q[k]).abs() < 1e-3, "{n} moved");
+            }
+        }
+        assert!(start.base.rotation.angle_to(&cfg.base.rotation) < 0.01);
+        let com = |f: &crate::robot::LinkPoses| model.center_of_mass(f).xy();
+        assert!((com(&fk_start) - com(&fk)).norm() < 5e-3);
+        // a sole well above the ground is left where it is
+        let mut lifted = cfg.clone();
+        lifted.q[d("right_knee_joint")] += 0.8;
+        lifted.q[d("right_hip_pitch_joint")] -= 0.6;
+        let fk_l = model.forward_kinematics(&lifted);
+        let high = fk_l.poses[soles[1]].translation.vector;
+        assert!(high.z > START_STANCE_HEIGHT_M, "right sole at {}", high.z);
+        let fk_ls = model.forward_kinematics(&standable_start(&model, &lifted));
+        assert!((fk_ls.poses[soles[1]].translation.vector - high).norm() < 0.01);
+        assert!(tilt(&fk_ls.poses[soles[0]]) < 0.01);
+    }
 }

@@ -88,6 +88,25 @@ impl Default for IkWeights {
     }
 }
 
+/// A posture scale ([`IkSolver::posture_scale`]) under which the legs (hip, knee and ankle
+/// joints, factor 1) serve the tasks while every other joint keeps to the posture (factor
+/// `upper_body`): how the balancing tracker and a replay's start hold the upper body on the
+/// reference.
+pub fn legs_serve_tasks(model: &RobotModel, upper_body: f64) -> Vec<f64> {
+    model
+        .dof_joints
+        .iter()
+        .map(|&j| {
+            let n = &model.joints[j].name;
+            if n.contains("hip") || n.contains("knee") || n.contains("ankle") {
+                1.0
+            } else {
+                upper_body
+            }
+        })
+        .collect()
+}
+
 /// What a sole does this frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SoleTarget {
