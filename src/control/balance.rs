@@ -328,8 +328,9 @@ fn chain_dofs(model: &RobotModel, link: usize) -> Vec<usize> {
     dofs
 }
 
-/// The planar part (x, y translation, yaw) of a pose.
-fn planar(p: &Isometry3<f64>) -> Isometry3<f64> {
+/// The planar part (x, y translation, yaw) of a pose: where a sole stands flat on the
+/// ground.
+pub(crate) fn planar(p: &Isometry3<f64>) -> Isometry3<f64> {
     let t = p.translation.vector;
     Isometry3::from_parts(
         nalgebra::Translation3::new(t.x, t.y, 0.0),

@@ -404,11 +404,7 @@ pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration
     let targets = [left, right].map(|l| {
         let p = fk.poses[l];
         if p.translation.vector.z < START_STANCE_HEIGHT_M {
-            let t = p.translation.vector;
-            SoleTarget::Stance(Isometry3::from_parts(
-                nalgebra::Translation3::new(t.x, t.y, 0.0),
-                nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, p.rotation.euler_angles().2),
-            ))
+            SoleTarget::Stance(crate::control::balance::planar(&p))
         } else {
             SoleTarget::Swing(p)
         }
@@ -523,11 +519,9 @@ mod tests {
             assert!(moved < 0.03, "sole {s} moved {moved} m in the plane");
         }
         // the upper body, the pelvis orientation and the CoM are kept
-        for (k, &j) in model.dof_joints.iter().enumerate() {
-            let n = &model.joints[j].name;
-            if !(n.contains("hip") || n.contains("knee") || n.contains("ankle")) {
-                assert!((start.q[k] - cfg.q[k]).abs() < 1e-3, "{n} moved");
-            }
+        let legs = crate::generator::ik::legs_serve_tasks(&model, 0.0);
+        for k in (0..model.ndof()).filter(|&k| legs[k] == 0.0) {
+            assert!((start.q[k] - cfg.q[k]).abs() < 1e-3, "dof {k} moved");
         }
         assert!(start.base.rotation.angle_to(&cfg.base.rotation) < 0.01);
         let com = |f: &crate::robot::LinkPoses| model.center_of_mass(f).xy();
