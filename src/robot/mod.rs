@@ -2,11 +2,13 @@
 //! table (armature, default gains, standing pose) that travels with a model.
 
 pub mod actuators;
+pub mod dynamics;
 pub mod kinematics;
 pub mod model;
 pub mod standing;
 
 pub use actuators::{ActuatorSpec, ActuatorTable};
+pub use dynamics::ContactWrench;
 pub use kinematics::{Configuration, LinkPoses};
 pub use model::{
     Geometry, JointKind, JointLimits, JointSpec, LinkSpec, RobotError, RobotModel, Shape,
