@@ -6,6 +6,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use wbumi::bench::physics;
+use wbumi::control::feasibility::DemandOptions;
 use wbumi::control::{
     make_tracker, make_tracker_with_gains, BalanceGains, GravityFeedForward, Tracker, TrackerKind,
 };
@@ -302,6 +303,23 @@ enum Cmd {
         /// leaves out keep their defaults).
         #[arg(long)]
         balance_gains: Option<PathBuf>,
+        /// Print JSON lines.
+        #[arg(long)]
+        json: bool,
+    },
+    /// What each clip's reference asks of the ground (inverse dynamics on the reference, no
+    /// physics): when it first needs a pull, a push outside its down soles, a push with no
+    /// sole down, or more friction than there is. A tracker that follows it there falls.
+    CheckReferences {
+        /// Clip files or folders (searched recursively for .csv and .npz).
+        #[arg(long, required = true)]
+        motion: Vec<PathBuf>,
+        /// Frame rate for CSV clips (g1_moves: 60).
+        #[arg(long, default_value_t = 60.0)]
+        fps: f64,
+        /// Limit the seconds examined per clip.
+        #[arg(long)]
+        seconds: Option<f64>,
         /// Print JSON lines.
         #[arg(long)]
         json: bool,
@@ -1392,6 +1410,97 @@ fn main() -> Result<()> {
                 println!("  {c:<16} {n:>5} {}", "#".repeat((40 * n).div_ceil(most)));
             }
         }
+        Cmd::CheckReferences {
+            motion,
+            fps,
+            seconds,
+            json,
+        } => {
+            use rayon::prelude::*;
+            let (model, _) = load_default()?;
+            let mut files = Vec::new();
+            for p in motion {
+                collect_clips(&p, &mut files)?;
+            }
+            files.sort();
+            let opts = DemandOptions::default();
+            let rows: Vec<_> = files
+                .par_iter()
+                .filter_map(|f| match read_motion(f, Some(fps)) {
+                    Ok(clip) => {
+                        let demand = episode::replay_reference_demand(
+                            &model,
+                            &clip,
+                            seconds.unwrap_or(f64::INFINITY),
+                            &opts,
+                        );
+                        Some((clip.name.clone(), demand))
+                    }
+                    Err(e) => {
+                        eprintln!("skipped {}: {e}", f.display());
+                        None
+                    }
+                })
+                .collect();
+            if !json {
+                println!(
+                    "{:<34} {:>7} {:>9} {:<12} {:>8} {:>7} {:>7} {:>7} {:>8} {:>8} {:>7} {:>8}",
+                    "clip",
+                    "of s",
+                    "first s",
+                    "why",
+                    "no sole",
+                    "pull",
+                    "zmp out",
+                    "slide",
+                    "zmp max",
+                    "spin at",
+                    "spin",
+                    "spin max"
+                );
+            }
+            let mut infeasible = 0;
+            for (name, d) in &rows {
+                infeasible += d.first_infeasible_s.is_some() as usize;
+                if json {
+                    println!("{}", serde_json::json!({"clip": name, "demand": d}));
+                    continue;
+                }
+                let why = d
+                    .first_reason
+                    .map(|r| serde_json::to_value(r).unwrap_or_default())
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_else(|| "-".into());
+                println!(
+                    "{:<34} {:>7.2} {:>9} {:<12} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>8.3} {:>8} {:>7.2} {:>8.3}",
+                    name.chars().take(34).collect::<String>(),
+                    d.seconds,
+                    d.first_infeasible_s
+                        .map(|t| format!("{t:.2}"))
+                        .unwrap_or_else(|| "-".into()),
+                    why,
+                    d.no_support_s,
+                    d.pull_s,
+                    d.zmp_outside_s,
+                    d.slide_s,
+                    d.zmp_outside_max_m,
+                    d.first_spin_s
+                        .map(|t| format!("{t:.2}"))
+                        .unwrap_or_else(|| "-".into()),
+                    d.spin_s,
+                    d.spin_offset_max_m
+                );
+            }
+            if !json {
+                println!(
+                    "{} of {} clips ask the ground for what it cannot give for {} s or more \
+                     (times in seconds; zmp max in m outside the down soles)",
+                    infeasible,
+                    rows.len(),
+                    opts.min_duration_s
+                );
+            }
+        }
         Cmd::BenchTrackers {
             motion,
             fps,
@@ -1415,8 +1524,9 @@ fn main() -> Result<()> {
             }
             files.sort();
             // clips run in parallel (each on its own; the output keeps the file order)
-            // (tracker index, clip name, seconds of clip, summary) per tracker of one clip
-            type ClipRuns = Vec<(usize, String, f64, EpisodeSummary)>;
+            // (tracker index, clip name, seconds of clip, summary) per tracker of one clip, and
+            // when the clip's reference first asks the ground for what it cannot give
+            type ClipRuns = (Vec<(usize, String, f64, EpisodeSummary)>, Option<f64>);
             let rows: Vec<Result<ClipRuns>> = files
                 .par_iter()
                 .map(|f| {
@@ -1424,7 +1534,7 @@ fn main() -> Result<()> {
                         Ok(c) => c,
                         Err(e) => {
                             eprintln!("skipped {}: {e}", f.display());
-                            return Ok(Vec::new());
+                            return Ok((Vec::new(), None));
                         }
                     };
                     let opts = EpisodeOptions {
@@ -1445,7 +1555,13 @@ fn main() -> Result<()> {
                             episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
                         out.push((ti, clip.name.clone(), clip.duration().min(opts.seconds), s));
                     }
-                    Ok(out)
+                    let demand = episode::replay_reference_demand(
+                        &model,
+                        &clip,
+                        opts.seconds,
+                        &DemandOptions::default(),
+                    );
+                    Ok((out, demand.first_infeasible_s))
                 })
                 .collect();
             let mut falls = vec![0usize; trackers.len()];
@@ -1453,14 +1569,18 @@ fn main() -> Result<()> {
             let mut us_per_tick = vec![0.0f64; trackers.len()];
             let mut played = vec![0.0f64; trackers.len()];
             let mut total = vec![0.0f64; trackers.len()];
+            // falls that came after the reference first asked for what the ground cannot
+            // give, and by how long
+            let mut after_infeasible = vec![Vec::new(); trackers.len()];
             if !json {
                 println!(
-                    "{:<34} {:<8} {:>6} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}",
+                    "{:<34} {:<8} {:>6} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}",
                     "clip",
                     "tracker",
                     "fell",
                     "at s",
                     "of s",
+                    "ref bad",
                     "MPJPE cm",
                     "q RMS",
                     "tau/eff",
@@ -1468,17 +1588,30 @@ fn main() -> Result<()> {
                 );
             }
             for row in rows {
-                for (ti, name, duration, s) in row? {
+                let (runs, infeasible_at) = row?;
+                for (ti, name, duration, s) in runs {
                     ran[ti] += 1;
                     falls[ti] += s.fell as usize;
                     us_per_tick[ti] += s.tracker_us_per_tick;
                     total[ti] += duration;
                     played[ti] += s.fall_time_s.unwrap_or(duration).min(duration);
+                    if let (Some(fall), Some(bad)) = (s.fall_time_s, infeasible_at) {
+                        if bad < fall {
+                            after_infeasible[ti].push(fall - bad);
+                        }
+                    }
                     if json {
-                        println!("{}", serde_json::json!({"clip": name, "summary": s}));
+                        println!(
+                            "{}",
+                            serde_json::json!({
+                                "clip": name,
+                                "summary": s,
+                                "reference_first_infeasible_s": infeasible_at,
+                            })
+                        );
                     } else {
                         println!(
-                            "{:<34} {:<8} {:>6} {:>8} {:>8.2} {:>9.2} {:>8.3} {:>8.3} {:>8.0}",
+                            "{:<34} {:<8} {:>6} {:>8} {:>8.2} {:>8} {:>9.2} {:>8.3} {:>8.3} {:>8.0}",
                             name.chars().take(34).collect::<String>(),
                             s.tracker,
                             s.fell,
@@ -1486,6 +1619,9 @@ fn main() -> Result<()> {
                                 .map(|t| format!("{t:.2}"))
                                 .unwrap_or_else(|| "-".into()),
                             duration,
+                            infeasible_at
+                                .map(|t| format!("{t:.2}"))
+                                .unwrap_or_else(|| "-".into()),
                             s.mpjpe_root_relative_cm,
                             s.joint_rms_rad,
                             s.mean_torque_ratio,
@@ -1510,6 +1646,18 @@ fn main() -> Result<()> {
                         100.0 * played[ti] / total[ti].max(1e-9),
                         us_per_tick[ti] / ran[ti].max(1) as f64
                     );
+                    let leads = &mut after_infeasible[ti];
+                    leads.sort_by(f64::total_cmp);
+                    if !leads.is_empty() {
+                        println!(
+                            "           {} of the {} falls came after the reference first asked \
+                             the ground for what it cannot give (`ref bad`, see \
+                             check-references), a median {:.2} s before the fall",
+                            leads.len(),
+                            falls[ti],
+                            leads[leads.len() / 2]
+                        );
+                    }
                 }
             }
         }

@@ -290,3 +290,26 @@ fn ik_tracks_real_clip_targets_like_the_brief_demands() {
         assert!(r.within_limits);
     }
 }
+
+#[test]
+fn a_calm_clip_asks_the_ground_for_nothing_impossible_a_karate_clip_does_at_once() {
+    // the g1_moves references by inverse dynamics (`wbumi check-references`): B_Fence1
+    // (shifting weight at a fence) stays feasible through its first 12 s; M_Move8 (karate)
+    // needs the ZMP far outside its soles within 2 s, and spins it
+    let Some(s) = shared() else { return };
+    let (model, _) = load_g1().unwrap();
+    let opts = wbumi::control::feasibility::DemandOptions::default();
+    let demand = |clip: &str| {
+        let m = read_motion(&s.join("data/g1_moves").join(clip), Some(60.0)).unwrap();
+        wbumi::sim::episode::replay_reference_demand(&model, &m, 12.0, &opts)
+    };
+    let calm = demand("bonus/B_Fence1/B_Fence1.csv");
+    eprintln!("B_Fence1: {calm:?}");
+    assert_eq!(calm.first_infeasible_s, None);
+    assert!(calm.zmp_outside_max_m < opts.zmp_tolerance_m);
+    let karate = demand("karate/M_Move8/M_Move8.csv");
+    eprintln!("M_Move8: {karate:?}");
+    assert!(karate.first_infeasible_s.is_some_and(|t| t < 2.0));
+    assert!(karate.zmp_outside_max_m > 0.5);
+    assert!(karate.first_spin_s.is_some());
+}

@@ -3,6 +3,7 @@
 //! velocities, and the base pose and velocity from its state estimator.
 
 pub mod balance;
+pub mod feasibility;
 pub mod pd;
 pub mod preview;
 

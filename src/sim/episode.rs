@@ -6,6 +6,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Vector3};
 
 use super::{RobotSim, SimConfig, SimError};
+use crate::control::feasibility::{reference_demand, DemandOptions, ReferenceDemand};
 use crate::control::MeasuredState;
 use crate::control::{pd_law_torque, Tracker};
 use crate::motion::{Motion, Reference};
@@ -448,6 +449,24 @@ pub fn replay(
     opts: &EpisodeOptions,
 ) -> Result<(EpisodeSummary, f64), SimError> {
     replay_observed(model, table, sim_config, tracker, motion, opts, &mut |_| {})
+}
+
+/// What a clip's reference asks of the ground over its first `seconds` (at most its
+/// duration), as [`replay`] plays it: set on the ground by its first frame
+/// ([`crate::control::feasibility::reference_demand`]).
+pub fn replay_reference_demand(
+    model: &RobotModel,
+    motion: &Motion,
+    seconds: f64,
+    opts: &DemandOptions,
+) -> ReferenceDemand {
+    let dz = ground_height_offset(model, &motion.frame(0));
+    let at = |t: f64| {
+        let mut c = motion.sample(t);
+        c.base.translation.vector.z += dz;
+        c
+    };
+    reference_demand(model, &at, seconds.min(motion.duration()), opts)
 }
 
 /// [`replay`] with an observer at every control tick.
