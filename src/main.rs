@@ -1417,7 +1417,7 @@ fn main() -> Result<()> {
             json,
         } => {
             use rayon::prelude::*;
-            let (model, _) = load_default()?;
+            let (model, table) = load_default()?;
             let mut files = Vec::new();
             for p in motion {
                 collect_clips(&p, &mut files)?;
@@ -1492,6 +1492,27 @@ fn main() -> Result<()> {
                 );
             }
             if !json {
+                // the cost of the dynamics underneath, on the standing G1 (single thread)
+                let stand = robot::standing::standing_configuration(&model, &table);
+                let nv = model.nv();
+                let v: Vec<f64> = (0..nv).map(|k| (k as f64 * 0.9).cos()).collect();
+                let g = nalgebra::Vector3::new(0.0, 0.0, -9.81);
+                let time_us = |f: &dyn Fn() -> f64| {
+                    let n = 2000;
+                    let start = std::time::Instant::now();
+                    let mut sink = 0.0;
+                    for _ in 0..n {
+                        sink += f();
+                    }
+                    std::hint::black_box(sink);
+                    start.elapsed().as_secs_f64() * 1e6 / n as f64
+                };
+                let rnea = time_us(&|| model.inverse_dynamics(&stand, &v, &v, &g)[0]);
+                let mass = time_us(&|| model.mass_matrix(&stand)[(0, 0)]);
+                println!(
+                    "inverse dynamics (RNEA) {rnea:.1} us, mass matrix {mass:.0} us per call \
+                     (G1, one thread)"
+                );
                 println!(
                     "{} of {} clips ask the ground for what it cannot give for {} s or more \
                      (times in seconds; zmp max in m outside the down soles)",

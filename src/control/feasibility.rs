@@ -9,10 +9,10 @@
 //! configuration over [`DemandOptions::step_s`] (a retargeted clip's frames, differenced at
 //! their own rate, give accelerations dominated by noise).
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Vector2, Vector3};
 
 use super::preview::support_zmp;
-use crate::robot::{g1_frames, Configuration, RobotModel};
+use crate::robot::{g1_frames, Configuration, ContactWrench, RobotModel};
 
 /// The thresholds of [`reference_demand`].
 #[derive(Debug, Clone, PartialEq)]
@@ -134,6 +134,57 @@ pub fn velocity_between(from: &Configuration, to: &Configuration, dt: f64) -> Ve
     v
 }
 
+/// The contact wrench the motion through three configurations needs at the middle one
+/// (`(time, configuration)` each, times increasing; the first or the last may be the middle
+/// one itself, for a one-sided difference): velocity and acceleration by differences.
+pub fn wrench_between(
+    model: &RobotModel,
+    prev: (f64, &Configuration),
+    cur: (f64, &Configuration),
+    next: (f64, &Configuration),
+) -> ContactWrench {
+    let (span_prev, span_next) = (cur.0 - prev.0, next.0 - cur.0);
+    let v_in = if span_prev > 0.0 {
+        velocity_between(prev.1, cur.1, span_prev)
+    } else {
+        velocity_between(cur.1, next.1, span_next.max(1e-9))
+    };
+    let v_out = if span_next > 0.0 {
+        velocity_between(cur.1, next.1, span_next)
+    } else {
+        v_in.clone()
+    };
+    let mid = (0.5 * (span_prev + span_next)).max(1e-9);
+    let v: Vec<f64> = v_in
+        .iter()
+        .zip(&v_out)
+        .map(|(a, b)| 0.5 * (a + b))
+        .collect();
+    let a: Vec<f64> = v_in
+        .iter()
+        .zip(&v_out)
+        .map(|(a, b)| (b - a) / mid)
+        .collect();
+    model.contact_wrench(cur.1, &v, &a, &Vector3::new(0.0, 0.0, -9.81))
+}
+
+/// How far (m, world x/y) the wrench's moment about the centre of mass `com` moves its
+/// zero-moment point from the pendulum's, `(−n_G,y, n_G,x) / f_z`: the part of the ZMP the
+/// centroidal angular momentum rate sets. None where the wrench does not push up by
+/// `min_normal_n`.
+pub fn spin_shift(
+    wrench: &ContactWrench,
+    com: &Vector3<f64>,
+    min_normal_n: f64,
+) -> Option<Vector2<f64>> {
+    let f = wrench.force;
+    if f.z < min_normal_n.max(1e-9) {
+        return None;
+    }
+    let n = wrench.moment - com.cross(&f);
+    Some(Vector2::new(-n.y, n.x) / f.z)
+}
+
 /// What the reference `reference_at(t)` (configurations, the ground at `z = 0`) asks of the
 /// ground from `0` to `duration` seconds, sampled every [`DemandOptions::step_s`]. Soles are
 /// the G1's sole frames; a model without them has no support anywhere.
@@ -148,7 +199,6 @@ pub fn reference_demand(
         .iter()
         .filter_map(|n| model.link_index(n))
         .collect();
-    let gravity = Vector3::new(0.0, 0.0, -9.81);
     let weight = model.total_mass() * 9.81;
     let mut demand = ReferenceDemand {
         seconds: 0.0,
@@ -170,39 +220,12 @@ pub fn reference_demand(
     let steps = (duration / h).floor() as usize;
     for k in 0..=steps {
         let t = k as f64 * h;
-        let (c_prev, c, c_next) = (
-            reference_at((t - h).max(0.0)),
-            reference_at(t),
-            reference_at((t + h).min(duration)),
-        );
-        // at the ends the differences are one-sided over the span that exists
-        let span_prev = t - (t - h).max(0.0);
-        let span_next = (t + h).min(duration) - t;
-        if span_prev + span_next <= 0.0 {
+        let (t_prev, t_next) = ((t - h).max(0.0), (t + h).min(duration));
+        if t_next <= t_prev {
             break;
         }
-        let v_in = if span_prev > 0.0 {
-            velocity_between(&c_prev, &c, span_prev)
-        } else {
-            velocity_between(&c, &c_next, span_next)
-        };
-        let v_out = if span_next > 0.0 {
-            velocity_between(&c, &c_next, span_next)
-        } else {
-            v_in.clone()
-        };
-        let mid = 0.5 * (span_prev + span_next);
-        let v: Vec<f64> = v_in
-            .iter()
-            .zip(&v_out)
-            .map(|(a, b)| 0.5 * (a + b))
-            .collect();
-        let a: Vec<f64> = v_in
-            .iter()
-            .zip(&v_out)
-            .map(|(a, b)| (b - a) / mid)
-            .collect();
-        let wrench = model.contact_wrench(&c, &v, &a, &gravity);
+        let (c_prev, c, c_next) = (reference_at(t_prev), reference_at(t), reference_at(t_next));
+        let wrench = wrench_between(model, (t_prev, &c_prev), (t, &c), (t_next, &c_next));
         let fk = model.forward_kinematics(&c);
         let down: Vec<Isometry3<f64>> = soles
             .iter()
@@ -217,13 +240,14 @@ pub fn reference_demand(
         // the zero-moment point, where the ground pushes (none where the motion needs it
         // to push with less than the least share, or to pull)
         let zmp = wrench.zmp(0.0, opts.min_normal_share * weight);
-        // its shift by the angular momentum rate about the CoM: (−n_G,y, n_G,x) / f_z
+        // its shift by the angular momentum rate about the CoM
         let com = model.center_of_mass(&fk);
-        let n_com = wrench.moment - com.cross(&wrench.force);
-        let spinning = zmp.is_some() && {
-            let offset = n_com.xy().norm() / wrench.force.z;
-            demand.spin_offset_max_m = demand.spin_offset_max_m.max(offset);
-            offset > opts.spin_tolerance_m
+        let spinning = match spin_shift(&wrench, &com, opts.min_normal_share * weight) {
+            Some(shift) => {
+                demand.spin_offset_max_m = demand.spin_offset_max_m.max(shift.norm());
+                shift.norm() > opts.spin_tolerance_m
+            }
+            None => false,
         };
         if spinning {
             demand.spin_s += dt;

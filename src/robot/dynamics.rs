@@ -152,7 +152,9 @@ impl RobotModel {
 
     /// The joint-space mass matrix `M(q)` (nv x nv, symmetric positive definite), a column of
     /// unit acceleration at a time through [`Self::inverse_dynamics`] with no velocity and no
-    /// gravity. Rotor armature is not included.
+    /// gravity. Rotor armature is not included. Cost on the G1: 35 inverse dynamics calls,
+    /// about 130 µs (`wbumi check-references` prints it; one call is about 4 µs); the
+    /// composite-rigid-body algorithm would be several times faster where that matters.
     pub fn mass_matrix(&self, cfg: &Configuration) -> DMatrix<f64> {
         let nv = self.nv();
         let zero = vec![0.0; nv];
