@@ -296,6 +296,11 @@ enum Cmd {
         /// Limit the simulated seconds per clip.
         #[arg(long)]
         seconds: Option<f64>,
+        /// Play every clip at this fraction of its speed (0.5: half speed, accelerations a
+        /// quarter; `--seconds` counts played time): a fall that stays at the same point of
+        /// the motion is not about its dynamics.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
         /// Physics preset.
         #[arg(long, default_value = "accurate")]
         physics: String,
@@ -320,6 +325,10 @@ enum Cmd {
         /// Limit the seconds examined per clip.
         #[arg(long)]
         seconds: Option<f64>,
+        /// Examine every clip played at this fraction of its speed (as `bench-trackers
+        /// --speed`).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
         /// Print JSON lines.
         #[arg(long)]
         json: bool,
@@ -547,6 +556,14 @@ fn record_worst_rollouts(
 
 /// Reads a TOML file of balance gains (the fields it leaves out keep their defaults) and
 /// checks them.
+/// A `--speed` factor must be a positive, finite fraction.
+fn check_speed(speed: f64) -> Result<()> {
+    if !(speed > 0.0 && speed.is_finite()) {
+        bail!("--speed must be positive and finite, got {speed}");
+    }
+    Ok(())
+}
+
 fn read_balance_gains(path: &Path) -> Result<BalanceGains> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -1414,8 +1431,10 @@ fn main() -> Result<()> {
             motion,
             fps,
             seconds,
+            speed,
             json,
         } => {
+            check_speed(speed)?;
             use rayon::prelude::*;
             let (model, table) = load_default()?;
             let mut files = Vec::new();
@@ -1427,7 +1446,8 @@ fn main() -> Result<()> {
             let rows: Vec<_> = files
                 .par_iter()
                 .filter_map(|f| match read_motion(f, Some(fps)) {
-                    Ok(clip) => {
+                    Ok(mut clip) => {
+                        clip.fps *= speed;
                         let demand = episode::replay_reference_demand(
                             &model,
                             &clip,
@@ -1527,11 +1547,13 @@ fn main() -> Result<()> {
             fps,
             trackers,
             seconds,
+            speed,
             physics,
             balance_gains,
             json,
         } => {
             use rayon::prelude::*;
+            check_speed(speed)?;
             let (model, table) = load_default()?;
             let cfg = SimConfig::preset(&physics)
                 .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
@@ -1552,7 +1574,10 @@ fn main() -> Result<()> {
                 .par_iter()
                 .map(|f| {
                     let clip = match read_motion(f, Some(fps)) {
-                        Ok(c) => c,
+                        Ok(mut c) => {
+                            c.fps *= speed;
+                            c
+                        }
                         Err(e) => {
                             eprintln!("skipped {}: {e}", f.display());
                             return Ok((Vec::new(), None));

@@ -390,10 +390,14 @@ pub const START_STANCE_HEIGHT_M: f64 = 0.05;
 /// A clip's first frame made standable: `cfg` (on the ground, see [`ground_height_offset`])
 /// with every sole whose origin is below [`START_STANCE_HEIGHT_M`] put flat on the ground
 /// where it stands (x, y, yaw) by the whole-body IK, moving the legs and the base only (the
-/// upper body, the pelvis orientation and the horizontal CoM kept), then set on the
-/// ground again. Retargeted clips stand on pitched feet (g1_moves: 0.1-0.3 rad toes down,
-/// the other sole up to 4 cm above the ground): played from the frame as it is, the robot
-/// starts on one toe and drops. `cfg` unchanged when no sole stands or the IK fails.
+/// upper body and the pelvis orientation kept, and the horizontal CoM, unless it lies
+/// beyond the standing soles: then it is moved inside them by the balancing tracker's plan
+/// margin), then set on the ground again. Retargeted clips stand on pitched feet
+/// (g1_moves: 0.1-0.3 rad toes down, the other sole up to 4 cm above the ground): played
+/// from the frame as it is, the robot starts on one toe and drops; the holosoma box carry
+/// with its object starts bent over the box with its CoM 7 mm beyond the toes, and tipped
+/// onto them from the first tick even played at a quarter speed. `cfg` unchanged when no
+/// sole stands or the IK fails.
 pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration {
     use crate::generator::ik::{legs_serve_tasks, IkSolver, IkTargets, IkWeights, SoleTarget};
     use crate::robot::g1_frames;
@@ -418,13 +422,28 @@ pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration
     };
     // the upper body keeps its pose; the legs (and the base) stand the feet flat
     ik.posture_scale = legs_serve_tasks(model, 1e8);
+    // the CoM kept where it is inside the standing soles' support region (shrunk by the
+    // balancing tracker's plan margin); one beyond it is moved onto its edge: the robot
+    // starts standing still where the tracker's plan would hold it
+    let stance: Vec<Isometry3<f64>> = targets
+        .iter()
+        .filter_map(|t| match t {
+            SoleTarget::Stance(p) => Some(*p),
+            _ => None,
+        })
+        .collect();
+    let com = crate::control::preview::support_zmp(
+        model.center_of_mass(&fk).xy(),
+        &stance,
+        crate::control::BalanceGains::default().plan_margin_m,
+    );
     let goal = IkTargets {
         hands: [None, None],
         soles: targets,
         pelvis_rotation: Some(cfg.base.rotation),
         pelvis_height: None,
         pelvis_min_height: None,
-        com_xy: Some(model.center_of_mass(&fk).xy()),
+        com_xy: Some(com),
         posture: Some(cfg.q.clone()),
     };
     // a long frame: the joint velocity limits do not bind
@@ -555,5 +574,44 @@ mod tests {
         let fk_ls = model.forward_kinematics(&standable_start(&model, &lifted));
         assert!((fk_ls.poses[soles[1]].translation.vector - high).norm() < 0.01);
         assert!(tilt(&fk_ls.poses[soles[0]]) < 0.01);
+    }
+
+    #[test]
+    fn a_replay_whose_first_frame_leans_beyond_its_toes_starts_with_its_com_over_the_soles() {
+        // the standing pose pitched forward as a whole about the pelvis: once its soles are
+        // flat, its CoM lies beyond their toes; the start moves it inside the support by
+        // the tracker's plan margin (kept where it was, it would start falling)
+        let (model, table) = load_g1().unwrap();
+        let mut cfg = standing_configuration(&model, &table);
+        cfg.base.rotation =
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.3, 0.0) * cfg.base.rotation;
+        cfg.base.translation.vector.z += ground_height_offset(&model, &cfg);
+        let soles =
+            [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|n| model.link_index(n).unwrap());
+        let start = standable_start(&model, &cfg);
+        let fk = model.forward_kinematics(&start);
+        let flat: Vec<Isometry3<f64>> = soles.iter().map(|&l| fk.poses[l]).collect();
+        let com = model.center_of_mass(&fk).xy();
+        let before = model.center_of_mass(&model.forward_kinematics(&cfg)).xy();
+        let margin = crate::control::BalanceGains::default().plan_margin_m;
+        let inside = crate::control::preview::support_zmp(com, &flat, margin);
+        let beyond = crate::control::preview::support_zmp(before, &flat, 0.0);
+        assert!(
+            (before - beyond).norm() > 0.02,
+            "the frame's CoM {before:?} is beyond the flattened soles by {}",
+            (before - beyond).norm()
+        );
+        assert!(
+            (com - inside).norm() < 3e-3,
+            "the start's CoM {com:?} is {} m outside the support shrunk by {margin}",
+            (com - inside).norm()
+        );
+        for &l in &soles {
+            let tilt = (fk.poses[l].rotation * Vector3::z())
+                .z
+                .clamp(-1.0, 1.0)
+                .acos();
+            assert!(tilt < 0.01 && fk.poses[l].translation.vector.z.abs() < 2e-3);
+        }
     }
 }
