@@ -558,10 +558,11 @@ fn record_worst_rollouts(
 /// checks them.
 /// A `--speed` factor must be a positive, finite fraction.
 fn check_speed(speed: f64) -> Result<()> {
-    if !(speed > 0.0 && speed.is_finite()) {
-        bail!("--speed must be positive and finite, got {speed}");
+    if speed > 0.0 && speed.is_finite() {
+        Ok(())
+    } else {
+        bail!("--speed must be positive and finite, got {speed}")
     }
-    Ok(())
 }
 
 fn read_balance_gains(path: &Path) -> Result<BalanceGains> {
