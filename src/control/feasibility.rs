@@ -5,6 +5,9 @@
 //! any tracker; one that tracks it closely falls there, one that keeps balance departs from
 //! it.
 //!
+//! Only the soles are support: a reference that leans on its hands or knees (the holosoma
+//! crawl) reads as having no support there.
+//!
 //! The motion's velocity and acceleration are central differences of the reference
 //! configuration over [`DemandOptions::step_s`] (a retargeted clip's frames, differenced at
 //! their own rate, give accelerations dominated by noise).
