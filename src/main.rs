@@ -554,8 +554,6 @@ fn record_worst_rollouts(
     Ok(())
 }
 
-/// Reads a TOML file of balance gains (the fields it leaves out keep their defaults) and
-/// checks them.
 /// A `--speed` factor must be a positive, finite fraction.
 fn check_speed(speed: f64) -> Result<()> {
     if speed > 0.0 && speed.is_finite() {
@@ -565,6 +563,28 @@ fn check_speed(speed: f64) -> Result<()> {
     }
 }
 
+/// Reads a clip for a command that goes over many (`fps` for files that do not store it),
+/// played at `speed`; a clip that cannot be read is reported and skipped.
+fn read_clip_at_speed(file: &Path, fps: f64, speed: f64) -> Option<wbumi::motion::Motion> {
+    match read_motion(file, Some(fps)) {
+        Ok(mut clip) => {
+            clip.fps *= speed;
+            Some(clip)
+        }
+        Err(e) => {
+            eprintln!("skipped {}: {e}", file.display());
+            None
+        }
+    }
+}
+
+/// A time in seconds with two decimals, or `-` for none.
+fn seconds_or_dash(t: Option<f64>) -> String {
+    t.map(|t| format!("{t:.2}")).unwrap_or_else(|| "-".into())
+}
+
+/// Reads a TOML file of balance gains (the fields it leaves out keep their defaults) and
+/// checks them.
 fn read_balance_gains(path: &Path) -> Result<BalanceGains> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -1446,21 +1466,15 @@ fn main() -> Result<()> {
             let opts = DemandOptions::default();
             let rows: Vec<_> = files
                 .par_iter()
-                .filter_map(|f| match read_motion(f, Some(fps)) {
-                    Ok(mut clip) => {
-                        clip.fps *= speed;
-                        let demand = episode::replay_reference_demand(
-                            &model,
-                            &clip,
-                            seconds.unwrap_or(f64::INFINITY),
-                            &opts,
-                        );
-                        Some((clip.name.clone(), demand))
-                    }
-                    Err(e) => {
-                        eprintln!("skipped {}: {e}", f.display());
-                        None
-                    }
+                .filter_map(|f| {
+                    let clip = read_clip_at_speed(f, fps, speed)?;
+                    let demand = episode::replay_reference_demand(
+                        &model,
+                        &clip,
+                        seconds.unwrap_or(f64::INFINITY),
+                        &opts,
+                    );
+                    Some((clip.name.clone(), demand))
                 })
                 .collect();
             if !json {
@@ -1496,18 +1510,14 @@ fn main() -> Result<()> {
                     "{:<34} {:>7.2} {:>9} {:<12} {:>8.2} {:>7.2} {:>7.2} {:>7.2} {:>8.3} {:>8} {:>7.2} {:>8.3}",
                     name.chars().take(34).collect::<String>(),
                     d.seconds,
-                    d.first_infeasible_s
-                        .map(|t| format!("{t:.2}"))
-                        .unwrap_or_else(|| "-".into()),
+                    seconds_or_dash(d.first_infeasible_s),
                     why,
                     d.no_support_s,
                     d.pull_s,
                     d.zmp_outside_s,
                     d.slide_s,
                     d.zmp_outside_max_m,
-                    d.first_spin_s
-                        .map(|t| format!("{t:.2}"))
-                        .unwrap_or_else(|| "-".into()),
+                    seconds_or_dash(d.first_spin_s),
                     d.spin_s,
                     d.spin_offset_max_m
                 );
@@ -1574,15 +1584,8 @@ fn main() -> Result<()> {
             let rows: Vec<Result<ClipRuns>> = files
                 .par_iter()
                 .map(|f| {
-                    let clip = match read_motion(f, Some(fps)) {
-                        Ok(mut c) => {
-                            c.fps *= speed;
-                            c
-                        }
-                        Err(e) => {
-                            eprintln!("skipped {}: {e}", f.display());
-                            return Ok((Vec::new(), None));
-                        }
+                    let Some(clip) = read_clip_at_speed(f, fps, speed) else {
+                        return Ok((Vec::new(), None));
                     };
                     let opts = EpisodeOptions {
                         seconds: seconds.unwrap_or(f64::INFINITY),
@@ -1662,13 +1665,9 @@ fn main() -> Result<()> {
                             name.chars().take(34).collect::<String>(),
                             s.tracker,
                             s.fell,
-                            s.fall_time_s
-                                .map(|t| format!("{t:.2}"))
-                                .unwrap_or_else(|| "-".into()),
+                            seconds_or_dash(s.fall_time_s),
                             duration,
-                            infeasible_at
-                                .map(|t| format!("{t:.2}"))
-                                .unwrap_or_else(|| "-".into()),
+                            seconds_or_dash(infeasible_at),
                             s.mpjpe_root_relative_cm,
                             s.joint_rms_rad,
                             s.mean_torque_ratio,

@@ -470,6 +470,14 @@ pub fn replay(
     replay_observed(model, table, sim_config, tracker, motion, opts, &mut |_| {})
 }
 
+/// The clip's reference at `t` as a replay plays it: lifted or lowered by `dz`, the offset
+/// that sets its first frame on the ground.
+fn reference_on_ground(motion: &Motion, dz: f64, t: f64) -> Reference {
+    let mut r = motion.reference(t);
+    r.config.base.translation.vector.z += dz;
+    r
+}
+
 /// What a clip's reference asks of the ground over its first `seconds` (at most its
 /// duration), as [`replay`] plays it: set on the ground by its first frame
 /// ([`crate::control::feasibility::reference_demand`]).
@@ -480,11 +488,7 @@ pub fn replay_reference_demand(
     opts: &DemandOptions,
 ) -> ReferenceDemand {
     let dz = ground_height_offset(model, &motion.frame(0));
-    let at = |t: f64| {
-        let mut c = motion.sample(t);
-        c.base.translation.vector.z += dz;
-        c
-    };
+    let at = |t: f64| reference_on_ground(motion, dz, t).config;
     reference_demand(model, &at, seconds.min(motion.duration()), opts)
 }
 
@@ -502,11 +506,7 @@ pub fn replay_observed(
     let dz = ground_height_offset(model, &initial);
     initial.base.translation.vector.z += dz;
     let initial = standable_start(model, &initial);
-    let reference = |t: f64| {
-        let mut r = motion.reference(t);
-        r.config.base.translation.vector.z += dz;
-        r
-    };
+    let reference = |t: f64| reference_on_ground(motion, dz, t);
     let mut o = opts.clone();
     o.seconds = o.seconds.min(motion.duration());
     let s = run_episode_observed(
