@@ -148,7 +148,18 @@ pub struct BalanceGains {
     pub look_ahead_s: f64,
     /// Spacing (s) of the look-ahead samples.
     pub look_ahead_spacing_s: f64,
-    /// The planned ZMP stays this far (m) inside the soles' contact rectangles.
+    /// The planned ZMP stays this far (m) inside the soles' contact rectangles (from
+    /// [`SOLE_HALF_WIDTH_M`] on, a sole's rectangle is its centre line). A trade-off,
+    /// measured (`bench-trackers`, against 0.015): at 0.045 the g1_moves clips (first 12 s)
+    /// fall 43 of 59 against 47 and play 8.5 % more of their time in accurate physics (45
+    /// against 48, +8.7 % in the fast physics; 45 against 46, +8.5 % at half speed), the
+    /// holosoma box carries stand 2.60 and 3.02 s against 1.94 and 1.28 s (the crawl 4.42
+    /// against 4.50): a reference that leans its CoM to within 1.5 cm of the toes leaves the
+    /// ZMP feedback no room (B_LongKarate at a quarter speed tips over both toes in double
+    /// support). But upright synthesized walks fall 25 of 81 against 20 (held out: 21 of 59
+    /// against 22) and the `ci-balance` suite's walk (`loco_pnp`, 4 rollouts) misses its
+    /// hand targets by more (56 -> 66 cm), so the default stays; the gains file
+    /// `scenarios/gains/retargeted_clips.toml` sets 0.045 for retargeted clips.
     pub plan_margin_m: f64,
 }
 
@@ -1377,6 +1388,22 @@ mod tests {
         assert!(e.to_string().contains("k_zmpp"), "{e}");
         let e = toml::from_str::<BalanceGains>("k_zmp = \"high\"\n").unwrap_err();
         assert!(e.to_string().contains("k_zmp"), "{e}");
+    }
+
+    #[test]
+    fn the_shipped_gains_file_for_retargeted_clips_widens_only_the_plan_margin() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/scenarios/gains/retargeted_clips.toml"
+        );
+        let text = std::fs::read_to_string(path).unwrap();
+        let g: BalanceGains = toml::from_str(&text).unwrap();
+        assert!(g.check().is_ok());
+        let want = BalanceGains {
+            plan_margin_m: 0.045,
+            ..BalanceGains::default()
+        };
+        assert_eq!(g, want);
     }
 
     fn sole_pose(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
