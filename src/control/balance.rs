@@ -148,19 +148,26 @@ pub struct BalanceGains {
     pub look_ahead_s: f64,
     /// Spacing (s) of the look-ahead samples.
     pub look_ahead_spacing_s: f64,
-    /// The planned ZMP stays this far (m) inside the soles' contact rectangles (from
-    /// [`SOLE_HALF_WIDTH_M`] on, a sole's rectangle is its centre line). A trade-off,
-    /// measured (`bench-trackers`, against 0.015): at 0.045 the g1_moves clips (first 12 s)
-    /// fall 43 of 59 against 47 and play 8.5 % more of their time in accurate physics (45
-    /// against 48, +8.7 % in the fast physics; 45 against 46, +8.5 % at half speed), the
-    /// holosoma box carries stand 2.60 and 3.02 s against 1.94 and 1.28 s (the crawl 4.42
-    /// against 4.50): a reference that leans its CoM to within 1.5 cm of the toes leaves the
-    /// ZMP feedback no room (B_LongKarate at a quarter speed tips over both toes in double
-    /// support). But upright synthesized walks fall 25 of 81 against 20 (held out: 21 of 59
-    /// against 22) and the `ci-balance` suite's walk (`loco_pnp`, 4 rollouts) misses its
-    /// hand targets by more (56 -> 66 cm), so the default stays; the gains file
-    /// `scenarios/gains/retargeted_clips.toml` sets 0.045 for retargeted clips.
+    /// The planned ZMP stays this far (m) inside the contact rectangle of a sole standing
+    /// alone.
     pub plan_margin_m: f64,
+    /// The planned ZMP stays this far (m) inside the support of two stance soles (the hull
+    /// of their contact rectangles, each shrunk by this; from [`SOLE_HALF_WIDTH_M`] on, a
+    /// sole's rectangle is its centre line). Retargeted poses lean the CoM to within a
+    /// centimetre or two of the toes, and a plan that follows them there leaves the ZMP
+    /// feedback no room (B_LongKarate at a quarter speed tipped forward over both toes in
+    /// double support, its commanded centres of pressure at the toe edge, the CoM 1 cm from
+    /// the plan). Measured (`bench-trackers`, balance; 0.045 against 0.015, the single-sole
+    /// margin): g1_moves, first 12 s, 44 of 59 fall against 47 (clip time played 364 s
+    /// against 345 s); upright synthesized walks 18 of 81 against 20 (fast physics 16
+    /// against 24; held out, seeds 7 and 8, 10 of 59 against 22); rolling walks and
+    /// quasi-static clips 0 and 0 in both; the 3 holosoma clips, which all still fall, stand
+    /// 10.3 s together against 7.8 s; the `ci-balance` suite at 12 rollouts per cell upright
+    /// 205 against 202 of 240 (successes 91 and 91; `loco_pnp`'s `wbumi` cell 9 against 7
+    /// of 12). The same margin on a single sole as well (its rectangle then its centre line)
+    /// does about as well on g1_moves (43 of 59) but worse on walks (25 of 81); on a single
+    /// sole alone it does nothing (48 of 59).
+    pub plan_margin_double_m: f64,
 }
 
 /// Half length (m) of the G1 sole's contact rectangle about the sole frame (x, forward).
@@ -196,6 +203,7 @@ impl Default for BalanceGains {
             look_ahead_s: 1.6,
             look_ahead_spacing_s: 0.05,
             plan_margin_m: 0.015,
+            plan_margin_double_m: 0.045,
         }
     }
 }
@@ -416,6 +424,18 @@ impl BalanceTracker {
             tau_ff: vec![0.0; self.kp.len()],
         }
     }
+}
+
+/// The desired ZMP of one sample of the CoM plan: the reference CoM's ground projection
+/// `com` kept inside the support of the stance soles, [`BalanceGains::plan_margin_m`] inside
+/// a sole standing alone and [`BalanceGains::plan_margin_double_m`] inside two.
+fn plan_zmp(com: Vector2<f64>, stance: &[Isometry3<f64>], g: &BalanceGains) -> Vector2<f64> {
+    let margin = if stance.len() >= 2 {
+        g.plan_margin_double_m
+    } else {
+        g.plan_margin_m
+    };
+    support_zmp(com, stance, margin)
 }
 
 /// `p` moved into the sole's contact rectangle (shrunk by `margin`), world x/y.
@@ -766,10 +786,7 @@ impl Tracker for BalanceTracker {
                 .iter()
                 .map(|&s| support(s, &fk_ref.poses[self.soles[s]], &held))
                 .collect();
-            samples.push((
-                0.0,
-                support_zmp(com_ref_raw.xy(), &stance_soles, g.plan_margin_m),
-            ));
+            samples.push((0.0, plan_zmp(com_ref_raw.xy(), &stance_soles, &g)));
             let mut prev: ([Isometry3<f64>; 2], f64) =
                 ([0, 1].map(|s| fk_ref.poses[self.soles[s]]), now);
             // the stance ahead, by the same rule as now, from where it stands now
@@ -786,7 +803,7 @@ impl Tracker for BalanceTracker {
                     .filter(|&s| down[s])
                     .map(|s| support(s, &a.soles[s], &held))
                     .collect();
-                samples.push((a.time - now, support_zmp(a.com, &soles, g.plan_margin_m)));
+                samples.push((a.time - now, plan_zmp(a.com, &soles, &g)));
                 prev = (a.soles, a.time);
             }
             let plan = self.planner.step(&samples, omega, self.control_dt);
@@ -1391,19 +1408,20 @@ mod tests {
     }
 
     #[test]
-    fn the_shipped_gains_file_for_retargeted_clips_widens_only_the_plan_margin() {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/scenarios/gains/retargeted_clips.toml"
-        );
-        let text = std::fs::read_to_string(path).unwrap();
-        let g: BalanceGains = toml::from_str(&text).unwrap();
-        assert!(g.check().is_ok());
-        let want = BalanceGains {
-            plan_margin_m: 0.045,
-            ..BalanceGains::default()
-        };
-        assert_eq!(g, want);
+    fn the_plan_keeps_its_zmp_further_inside_two_soles_than_inside_one() {
+        // a CoM 10 cm ahead of the toes and 10 cm to the left of the left of two soles side
+        // by side, with both soles down and with the left alone
+        let (l, r) = (sole_pose(0.0, 0.1, 0.0), sole_pose(0.0, -0.1, 0.0));
+        let com = Vector2::new(SOLE_HALF_LENGTH_M + 0.1, 0.2);
+        let g = BalanceGains::default();
+        assert!(g.plan_margin_double_m > g.plan_margin_m);
+        let two = plan_zmp(com, &[l, r], &g);
+        let one = plan_zmp(com, &[l], &g);
+        assert!((two.x - (SOLE_HALF_LENGTH_M - g.plan_margin_double_m)).abs() < 1e-12);
+        assert!((one.x - (SOLE_HALF_LENGTH_M - g.plan_margin_m)).abs() < 1e-12);
+        // from the sole's half width on, a sole's rectangle is its centre line
+        assert!((two.y - 0.1).abs() < 1e-12, "{two:?}");
+        assert!((one.y - (0.1 + SOLE_HALF_WIDTH_M - g.plan_margin_m)).abs() < 1e-12);
     }
 
     fn sole_pose(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {

@@ -423,8 +423,8 @@ pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration
     // the upper body keeps its pose; the legs (and the base) stand the feet flat
     ik.posture_scale = legs_serve_tasks(model, 1e8);
     // the CoM kept where it is inside the standing soles' support region (shrunk by the
-    // balancing tracker's plan margin); one beyond it is moved onto its edge: the robot
-    // starts standing still where the tracker's plan would hold it
+    // balancing tracker's single-sole plan margin, `BalanceGains::plan_margin_m`); one
+    // beyond it is moved onto its edge: the robot starts standing still
     let stance: Vec<Isometry3<f64>> = targets
         .iter()
         .filter_map(|t| match t {
