@@ -391,8 +391,9 @@ pub const START_STANCE_HEIGHT_M: f64 = 0.05;
 /// with every sole whose origin is below [`START_STANCE_HEIGHT_M`] put flat on the ground
 /// where it stands (x, y, yaw) by the whole-body IK, moving the legs and the base only (the
 /// upper body and the pelvis orientation kept, and the horizontal CoM, unless it lies
-/// beyond the standing soles: then it is moved inside them by the balancing tracker's plan
-/// margin), then set on the ground again. Retargeted clips stand on pitched feet
+/// beyond the standing soles: then it is moved inside them by the balancing tracker's
+/// single-sole plan margin, [`crate::control::BalanceGains::plan_margin_m`], also for two
+/// soles), then set on the ground again. Retargeted clips stand on pitched feet
 /// (g1_moves: 0.1-0.3 rad toes down, the other sole up to 4 cm above the ground): played
 /// from the frame as it is, the robot starts on one toe and drops; the holosoma box carry
 /// with its object starts bent over the box with its CoM 7 mm beyond the toes, and tipped
@@ -580,7 +581,7 @@ mod tests {
     fn a_replay_whose_first_frame_leans_beyond_its_toes_starts_with_its_com_over_the_soles() {
         // the standing pose pitched forward as a whole about the pelvis: once its soles are
         // flat, its CoM lies beyond their toes; the start moves it inside the support by
-        // the tracker's plan margin (kept where it was, it would start falling)
+        // the tracker's single-sole plan margin (kept where it was, it would start falling)
         let (model, table) = load_g1().unwrap();
         let mut cfg = standing_configuration(&model, &table);
         cfg.base.rotation =
