@@ -168,6 +168,26 @@ pub struct BalanceGains {
     /// does about as well on g1_moves (43 of 59) but worse on walks (25 of 81); on a single
     /// sole alone it does nothing (48 of 59).
     pub plan_margin_double_m: f64,
+    /// A sole the reference lifts while it still carries more than this share of the
+    /// weight (at its last planted tick) is let go over `lift_blend_s` instead of at once.
+    /// A walk's step lifts an unloaded foot and is left alone.
+    pub lift_load_share: f64,
+    /// Time constant (s) of a loaded sole's lift-off (see `lift_load_share`; 0 lets every
+    /// sole go at once): its last contribution to the anchor is kept with a weight that
+    /// decays from its load share, and its swing target starts where it was held, the
+    /// offset to where the anchored reference puts it decaying. Without it, the lift tick
+    /// moved the anchor by up to 8 cm and the swing target by up to 15 cm (M_Move19 at a
+    /// quarter speed: the lifting sole carried 0.47 of the weight; the IK rolled its floating
+    /// base 0.14-0.24 rad to reach the new target and the stance leg's command left its sole
+    /// 4-8 cm above the floor). Measured (`bench-trackers`, balance; 0.2 against 0): g1_moves
+    /// 43 of 59 fall within 12 s against 44 (clip time played 388 s against 364 s; in full
+    /// 56 and 56, 491 s against 447 s); the 11 that fall at a quarter speed on a feasible
+    /// reference 8 against 9 (M_Move19 28.4 s against 8.9 s); upright synthesized walks 18
+    /// and 18 of 81 (fast physics 15 against 16; held out 10 and 10 of 59), rolling walks
+    /// and quasi-static clips 0 and 0 in both physics; holosoma 9.9 s against 10.3 s; the
+    /// `ci-balance` suite at 12 rollouts per cell upright 213 against 205 of 240 (successes
+    /// 90 against 91). For every lift, loaded or not, it made walks fall more.
+    pub lift_blend_s: f64,
 }
 
 /// Half length (m) of the G1 sole's contact rectangle about the sole frame (x, forward).
@@ -204,6 +224,8 @@ impl Default for BalanceGains {
             look_ahead_spacing_s: 0.05,
             plan_margin_m: 0.015,
             plan_margin_double_m: 0.045,
+            lift_load_share: 0.1,
+            lift_blend_s: 0.2,
         }
     }
 }
@@ -269,6 +291,12 @@ pub struct BalanceTracker {
     prev_share: [f64; 2],
     /// Planar map from the reference's world to the measured one (x, y, yaw).
     anchor: Isometry3<f64>,
+    /// Each planted sole's part in the last tick's anchor: its planar map and weight.
+    last_anchor: [Option<(Isometry3<f64>, f64)>; 2],
+    /// Each planted sole's stance target at the last tick.
+    last_stance_target: [Option<Isometry3<f64>>; 2],
+    /// Each sole being let go after a loaded lift ([`BalanceGains::lift_blend_s`]).
+    lift_off: [Option<LiftOff>; 2],
     /// The look-ahead CoM plan (reference frame).
     planner: ComPlanner,
     /// The reference ahead, as last shown ([`Tracker::look_ahead`]); taken by `command`.
@@ -277,6 +305,20 @@ pub struct BalanceTracker {
     ahead_fresh: bool,
     /// What the last balancing tick computed (none before the first).
     telemetry: Option<BalanceTelemetry>,
+}
+
+/// A sole the reference lifted while it was loaded, being let go
+/// ([`BalanceGains::lift_blend_s`]).
+#[derive(Debug, Clone, Copy)]
+struct LiftOff {
+    /// Its last part in the anchor (planar map)...
+    anchor: Isometry3<f64>,
+    /// ... and that part's weight, decaying from its load share.
+    weight: f64,
+    /// Its swing target's offset from where the anchored reference puts it: at the lift
+    /// tick, the one that keeps the target where the sole was held; decaying to the
+    /// identity. None until the lift tick's targets are set.
+    swing_offset: Option<Isometry3<f64>>,
 }
 
 /// What the balancing tracker computed at its last balancing tick (a tick without a stance
@@ -406,6 +448,9 @@ impl BalanceTracker {
                 chain_dofs(model, find(g1_frames::RIGHT_SOLE)),
             ],
             anchor: Isometry3::identity(),
+            last_anchor: [None, None],
+            last_stance_target: [None, None],
+            lift_off: [None, None],
             planner: ComPlanner::default(),
             ahead: Vec::new(),
             ahead_fresh: false,
@@ -701,6 +746,9 @@ impl Tracker for BalanceTracker {
             .update(&com_ref_raw, self.control_dt, g.ref_filter_s);
         if stance.is_empty() {
             self.planted = [None, None];
+            self.last_anchor = [None, None];
+            self.last_stance_target = [None, None];
+            self.lift_off = [None, None];
             self.planner.reset();
             return self.fallback(reference);
         }
@@ -731,13 +779,35 @@ impl Tracker for BalanceTracker {
             }
         }
         // the reference is anchored on the planted soles (planar: x, y, yaw), each weighted
-        // by the load it carried at the last tick, so the anchor moves as the weight does
+        // by the load it carried at the last tick, so the anchor moves as the weight does;
+        // a sole lifted while loaded keeps its last part, with a decaying weight
         let mut wsum = 0.0;
         let (mut t, mut sy, mut cy) = (Vector2::zeros(), 0.0, 0.0);
+        let lift_decay = (-self.control_dt / g.lift_blend_s).exp();
         for s in 0..2 {
-            if let Some(p) = self.planted[s] {
+            let part = if let Some(p) = self.planted[s] {
                 let a = planar(&(p * fk_ref.poses[self.soles[s]].inverse()));
                 let w = self.prev_share[s].max(1e-3);
+                self.last_anchor[s] = Some((a, w));
+                self.lift_off[s] = None;
+                Some((a, w))
+            } else {
+                if let Some((a, w)) = self.last_anchor[s].take() {
+                    // the lift tick
+                    if g.lift_blend_s > 0.0 && w > g.lift_load_share {
+                        self.lift_off[s] = Some(LiftOff {
+                            anchor: a,
+                            weight: w,
+                            swing_offset: None,
+                        });
+                    }
+                }
+                self.lift_off[s].as_mut().and_then(|l| {
+                    l.weight *= lift_decay;
+                    (l.weight > 1e-3).then_some((l.anchor, l.weight))
+                })
+            };
+            if let Some((a, w)) = part {
                 t += a.translation.vector.xy() * w;
                 let yaw = a.rotation.euler_angles().2;
                 sy += yaw.sin() * w;
@@ -889,9 +959,34 @@ impl Tracker for BalanceTracker {
         let r_cmd = UnitQuaternion::from_scaled_axis(e) * r_ref;
         // (5) IK: planted soles held (offset by the force control), the others where the
         // anchored reference puts them
+        // (a sole let go after a loaded lift starts its swing where it was held)
         let soles = [0, 1].map(|s| match self.planted[s] {
-            Some(p) => SoleTarget::Stance(nalgebra::Translation3::new(0.0, 0.0, dz[s]) * p),
-            None => SoleTarget::Swing(anchor * fk_ref.poses[self.soles[s]]),
+            Some(p) => {
+                let target = nalgebra::Translation3::new(0.0, 0.0, dz[s]) * p;
+                self.last_stance_target[s] = Some(target);
+                SoleTarget::Stance(target)
+            }
+            None => {
+                let swing = anchor * fk_ref.poses[self.soles[s]];
+                let held = self.last_stance_target[s].take();
+                match self.lift_off[s].as_mut() {
+                    Some(l) => {
+                        let offset = l
+                            .swing_offset
+                            .or(held.map(|h| h * swing.inverse()))
+                            .unwrap_or_else(Isometry3::identity);
+                        let offset = Isometry3::from_parts(
+                            (offset.translation.vector * lift_decay).into(),
+                            UnitQuaternion::from_scaled_axis(
+                                offset.rotation.scaled_axis() * lift_decay,
+                            ),
+                        );
+                        l.swing_offset = Some(offset);
+                        SoleTarget::Swing(offset * swing)
+                    }
+                    None => SoleTarget::Swing(swing),
+                }
+            }
         });
         let xyz = |v: &Vector3<f64>| [v.x, v.y, v.z];
         if let Some(t) = self.telemetry.as_mut() {
@@ -1390,6 +1485,88 @@ mod tests {
         let c = tr.command(&flying, &at_rest(4, stand.clone(), [320.0, 0.0]));
         assert_eq!(c.q, flying.config.q);
         assert!((tr.telemetry().unwrap().time - 0.06).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_loaded_sole_is_let_go_smoothly_and_an_unloaded_one_at_once() {
+        // the reference stands on both feet, the measured right foot turned 0.1 rad on the
+        // ground, so the two soles' parts in the anchor differ by that turn; after half a
+        // second, the weight shared about evenly, the reference lifts its right foot 11 cm in
+        // one tick. Let go at once, the anchor jumps to the left sole's and the right sole's
+        // target to the reference's, 11 cm up; let go over lift_blend_s (0.2 s), both move
+        // about a tenth of the way at the lift tick and all of it within a second. A sole
+        // that carried less than lift_load_share is let go at once
+        let (model, table) = load_g1().unwrap();
+        let stand = standing_configuration(&model, &table);
+        let lifted = right_foot_lifted(&model, &stand);
+        let mut turned = stand.clone();
+        turned.q[model.dof_index("right_hip_yaw_joint").unwrap()] += 0.1;
+        let reference = |config: &Configuration| Reference {
+            config: config.clone(),
+            qd: vec![0.0; model.ndof()],
+        };
+        let anchor_yaw = |tr: &BalanceTracker| tr.anchor.rotation.euler_angles().2;
+        let right_target =
+            |tr: &BalanceTracker| Vector3::from(tr.telemetry().unwrap().sole_targets[1]);
+        // (anchor yaw, right sole target) before the lift, at the lift tick, a second later
+        let run = |gains: BalanceGains| {
+            let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
+            tr.gains = gains;
+            for k in 0..25 {
+                tr.command(
+                    &reference(&stand),
+                    &at_rest(k, turned.clone(), [160.0, 160.0]),
+                );
+            }
+            let mut seen = vec![(anchor_yaw(&tr), right_target(&tr))];
+            for k in 25..76 {
+                tr.command(
+                    &reference(&lifted),
+                    &at_rest(k, turned.clone(), [320.0, 0.0]),
+                );
+                if k == 25 || k == 75 {
+                    seen.push((anchor_yaw(&tr), right_target(&tr)));
+                }
+            }
+            seen
+        };
+        let smooth = run(BalanceGains::default());
+        let at_once = run(BalanceGains {
+            lift_blend_s: 0.0,
+            ..BalanceGains::default()
+        });
+        let unloaded = run(BalanceGains {
+            lift_load_share: 0.6,
+            ..BalanceGains::default()
+        });
+        let (yaw_before, held) = smooth[0];
+        assert!(
+            (0.03..0.07).contains(&yaw_before),
+            "anchor yaw {yaw_before}"
+        );
+        assert_eq!(at_once[0], smooth[0]);
+        // let go at once: the left sole's anchor (the reference's left sole is the measured
+        // one) and the reference's lifted sole
+        let (yaw, target) = at_once[1];
+        assert!(yaw.abs() < 1e-3, "anchor yaw at once {yaw}");
+        assert!(target.z > 0.1 && held.z.abs() < 0.01, "{target} {held}");
+        // let go smoothly
+        let (yaw, target) = smooth[1];
+        assert!(
+            (yaw - yaw_before).abs() < 0.15 * yaw_before,
+            "anchor yaw at the lift {yaw}"
+        );
+        assert!(
+            (target - held).norm() < 0.02,
+            "swing target at the lift {target} from {held}"
+        );
+        let (yaw, target) = smooth[2];
+        assert!(yaw.abs() < 2e-3, "anchor yaw a second on {yaw}");
+        assert!(
+            (target - at_once[2].1).norm() < 2e-3,
+            "swing target a second on {target}"
+        );
+        assert_eq!(unloaded, at_once);
     }
 
     #[test]
