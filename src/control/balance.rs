@@ -121,6 +121,22 @@ pub struct BalanceGains {
     pub replant_yaw_rad: f64,
     /// IK iterations per control tick.
     pub ik_iterations: usize,
+    /// Largest change (rad) of a leg joint in one IK iteration (the IK's own limit, 0.3,
+    /// stays on the other joints: a throw needs the arm's speed, and with the same limit on
+    /// every joint the `ci-balance` ball toss succeeded 0 of 12 times with `ik`, not 10):
+    /// at 0.3, two iterations could straighten a stance knee by 0.63 rad in one tick, to
+    /// reach a swing target far ahead (the holosoma box carry's second stride), launching
+    /// the robot off its stance sole. Measured (`bench-trackers`, balance; 0.05 against
+    /// 0.3): upright synthesized walks 14 of 81 fall against 18 (forward 12 and 12 of 29,
+    /// turns 0 of 29 against 1, side steps 2 of 23 against 5; fast physics 13 against 15;
+    /// held out 11 of 59 against 10); g1_moves 42 of 59 within 12 s against 43 (402 s
+    /// played against 388 s; MPJPE 4.90 against 4.92 cm; in full 56 and 56, 497 s against
+    /// 491 s); the 11 slow clips 8 and 8 (355 s and 354 s); holosoma 10.3 s against 9.9 s;
+    /// rolling walks and quasi-static clips 0 and 0 in both physics; the `ci-balance` suite
+    /// at 12 rollouts per cell upright 215 against 213 of 240 (successes 91 against 90).
+    /// The legs lag a fast reference more (`ci-balance` joint error up by a tenth in some
+    /// cells).
+    pub ik_max_leg_step_rad: f64,
     /// ZMP feedback gain: the desired ZMP is the planned one plus `k_zmp (ξ − ξ_ref)`; above 1
     /// the ZMP alone pushes the DCM back to the plan; below 1 the CoM command's DCM feedback
     /// (`k_dcm`) does the rest (with the look-ahead plan, 0.8: 9 of 31 held-out synthesized
@@ -212,6 +228,7 @@ impl Default for BalanceGains {
             replant_m: 0.005,
             replant_yaw_rad: 0.01,
             ik_iterations: 2,
+            ik_max_leg_step_rad: 0.05,
             k_zmp: 0.8,
             cop_margin_m: 0.005,
             ref_filter_s: 0.05,
@@ -232,7 +249,8 @@ impl Default for BalanceGains {
 
 impl BalanceGains {
     /// Checks that every gain is a finite, non-negative number and that the offset decay
-    /// time `force_decay_s` is positive; the error is (field, what is wrong).
+    /// time `force_decay_s` and the IK step `ik_max_leg_step_rad` are positive; the error
+    /// is (field, what is wrong).
     pub fn check(&self) -> Result<(), (String, String)> {
         let fields = match serde_json::to_value(self) {
             Ok(serde_json::Value::Object(m)) => m,
@@ -250,11 +268,13 @@ impl BalanceGains {
                 return Err((name, format!("must be finite and non-negative, got {got}")));
             }
         }
-        if self.force_decay_s <= 0.0 {
-            return Err((
-                "force_decay_s".into(),
-                format!("must be positive, got {}", self.force_decay_s),
-            ));
+        for (name, value) in [
+            ("force_decay_s", self.force_decay_s),
+            ("ik_max_leg_step_rad", self.ik_max_leg_step_rad),
+        ] {
+            if value <= 0.0 {
+                return Err((name.into(), format!("must be positive, got {value}")));
+            }
         }
         Ok(())
     }
@@ -1011,6 +1031,11 @@ impl Tracker for BalanceTracker {
                 .clone()
                 .unwrap_or_else(|| measured.config.q.clone()),
         };
+        for dofs in &self.leg_dofs {
+            for &d in dofs {
+                self.ik.joint_step_scale[d] = g.ik_max_leg_step_rad / self.ik.max_joint_step;
+            }
+        }
         let q_cmd = match self
             .ik
             .solve_frame(&start, self.control_dt, &targets, g.ik_iterations)
@@ -1272,10 +1297,23 @@ mod tests {
             qd: vec![0.0; model.ndof()],
         };
         let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
-        // (the reference's 11 cm lift, all at once, takes the IK a few ticks: measured, the
-        // planted sole is 9 mm off its target after the first, within 1 µm after the third)
-        for k in 0..5 {
-            tr.command(&r, &at_rest(k, stand.clone(), [320.0, 0.0]));
+        // (the reference's 11 cm lift, all at once, takes the IK a number of ticks: it moves
+        // a leg joint at most ik_max_leg_step_rad per iteration, and at most two iterations
+        // more than ik_iterations a tick)
+        let most = (tr.gains.ik_iterations + 2) as f64 * tr.gains.ik_max_leg_step_rad;
+        let mut prev: Option<Vec<f64>> = None;
+        for k in 0..30 {
+            let c = tr.command(&r, &at_rest(k, stand.clone(), [320.0, 0.0]));
+            if let Some(p) = prev {
+                for &d in tr.leg_dofs.iter().flatten() {
+                    let (a, b) = (c.q[d], p[d]);
+                    assert!(
+                        (a - b).abs() <= most + 1e-9,
+                        "tick {k}, joint {d}: {b} -> {a}"
+                    );
+                }
+            }
+            prev = Some(c.q);
         }
         let t = tr.telemetry().unwrap();
         assert_eq!(t.planted, [true, false]);

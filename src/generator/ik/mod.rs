@@ -179,6 +179,8 @@ pub struct IkSolver {
     /// Largest joint step per iteration (rad): keeps the second-order error of a step (which
     /// the stance soles see as drift) below a millimetre.
     pub max_joint_step: f64,
+    /// Per-joint factor on `max_joint_step` (default 1): a tracker lowers it for the legs.
+    pub joint_step_scale: Vec<f64>,
     h: DMatrix<f64>,
     g: DVector<f64>,
     jac: DMatrix<f64>,
@@ -231,6 +233,7 @@ impl IkSolver {
             max_rotation_step: 0.3,
             max_base_step: (0.1, 0.2),
             max_joint_step: 0.3,
+            joint_step_scale: vec![1.0; model.ndof()],
             stance_tolerance: 5e-4,
             posture_scale: vec![1.0; model.ndof()],
             posture,
@@ -445,7 +448,7 @@ impl IkSolver {
             let pos_hi = (self.upper[d] - m) - cfg.q[d];
             let vel_lo = frame_start.q[d] - self.vmax[d] * dt - cfg.q[d];
             let vel_hi = frame_start.q[d] + self.vmax[d] * dt - cfg.q[d];
-            let step = self.max_joint_step;
+            let step = self.max_joint_step * self.joint_step_scale[d];
             let (mut l, mut u) = (pos_lo.max(vel_lo).max(-step), pos_hi.min(vel_hi).min(step));
             if l > u {
                 // outside the limits already: move towards the range as fast as allowed
