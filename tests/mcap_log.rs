@@ -228,8 +228,9 @@ fn a_balance_replay_records_the_stabilizer() {
             let d = ((p[0] - mid[0]).powi(2) + (p[1] - mid[1]).powi(2)).sqrt();
             assert!(d < 0.1, "{k} {p:?} is {d} m from the feet {mid:?}");
         }
-        // where the IK was told to put each sole, and where its solution put it (x, y, z)
-        for k in ["sole_targets", "sole_solved"] {
+        // where the IK was told to put each sole, and where its solution put it (x, y, z),
+        // and where it put the pelvis (x, y, z; roll, pitch, yaw)
+        for k in ["sole_targets", "sole_solved", "pelvis_solved"] {
             let pair = v[k].as_array().unwrap_or_else(|| panic!("{k}: {v}"));
             assert_eq!(pair.len(), 2, "{k}");
             for p in pair {

@@ -380,6 +380,13 @@ pub struct BalanceTelemetry {
     /// sole far from its target here is one the legs cannot reach; one close here but far in
     /// `soles` is one the joint PD does not follow.
     pub sole_solved: Option<[[f64; 3]; 2]>,
+    /// Where the IK's solution puts the pelvis (its floating base): `[x, y, z]` (m) and
+    /// `[roll, pitch, yaw]` (rad, about the fixed x, y, z axes); none when the IK failed. The
+    /// joint targets are solved for this pelvis: far from the measured one, they put the legs
+    /// where the robot's body is not (traced on an upright synthesized walk: 7 cm behind the
+    /// measured pelvis as it lunged forward after a lift, the stance knee's command
+    /// straightening 0.40 to 0.15 rad in 0.08 s).
+    pub pelvis_solved: Option<[[f64; 3]; 2]>,
 }
 
 /// One look-ahead sample of the reference (its world frame).
@@ -968,6 +975,7 @@ impl Tracker for BalanceTracker {
                 .map(|l| xy(fk_meas.poses[l].translation.vector.xy())),
             sole_targets: [[0.0; 3]; 2],
             sole_solved: None,
+            pelvis_solved: None,
         });
         // (4) attitude feedback (roll and pitch only)
         let r_ref = anchor.rotation * fk_ref.poses[self.pelvis].rotation;
@@ -1047,6 +1055,8 @@ impl Tracker for BalanceTracker {
                         self.soles
                             .map(|l| xyz(&fk_solved.poses[l].translation.vector)),
                     );
+                    let (roll, pitch, yaw) = c.base.rotation.euler_angles();
+                    t.pelvis_solved = Some([xyz(&c.base.translation.vector), [roll, pitch, yaw]]);
                 }
                 c.q
             }
@@ -1329,6 +1339,25 @@ mod tests {
             t.sole_targets[1]
         );
         let solved = t.sole_solved.expect("the IK solved");
+        // the solved soles are where the joint targets put them on the solved pelvis
+        let [p, rpy] = t.pelvis_solved.expect("the IK solved");
+        let on_solved = model.forward_kinematics(&Configuration {
+            base: Isometry3::from_parts(
+                Vector3::from(p).into(),
+                UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
+            ),
+            q: prev.expect("commanded").clone(),
+        });
+        for (s, name) in [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE]
+            .iter()
+            .enumerate()
+        {
+            assert!(
+                dist(solved[s], &sole(&on_solved, name)) < 1e-9,
+                "{name}: {:?}",
+                solved[s]
+            );
+        }
         assert!(dist(solved[0], &left_stand) < 1e-4, "{:?}", solved[0]);
         assert!(
             dist(solved[1], &right_ref) < 1e-4,

@@ -304,11 +304,13 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
                 "share": num_array, "cop": pair_of_xy, "soles": pair_of_xy,
                 "sole_targets": pair_of_xyz,
                 "sole_solved": {"oneOf": [pair_of_xyz, {"type": "null"}],
-                                "description": "null when the IK failed"}
+                                "description": "null when the IK failed"},
+                "pelvis_solved": {"oneOf": [pair_of_xyz, {"type": "null"}],
+                                  "description": "the IK's pelvis: [x, y, z] (m), [roll, pitch, yaw] (rad); null when the IK failed"}
             },
             "required": ["time_s", "time", "stance", "planted", "com", "dcm", "com_ref", "dcm_ref",
                          "zmp_ref", "zmp_desired", "share", "cop", "soles", "sole_targets",
-                         "sole_solved"]
+                         "sole_solved", "pelvis_solved"]
         }),
     );
     m.insert(
