@@ -140,7 +140,15 @@ pub struct BalanceGains {
     /// ZMP feedback gain: the desired ZMP is the planned one plus `k_zmp (ξ − ξ_ref)`; above 1
     /// the ZMP alone pushes the DCM back to the plan; below 1 the CoM command's DCM feedback
     /// (`k_dcm`) does the rest (with the look-ahead plan, 0.8: 9 of 31 held-out synthesized
-    /// walks fall, 1.3: 22).
+    /// walks fall, 1.3: 22). Measured again with the planted-sole anchor, the double-support
+    /// plan margin and the leg step limit (`bench-trackers`, balance; 0.5 against 0.8):
+    /// upright synthesized walks 9 of 81 fall against 14 (0.3: 13, 0.4: 9, 0.6: 12, 1.2: 18;
+    /// fast physics 15 against 13), held out (seeds 7, 8) 9 of 59 against 11 (fast physics 9
+    /// against 13); rolling walks and quasi-static clips 0 and 0 in both physics; but
+    /// g1_moves, first 12 s, 43 of 59 against 42 (clip time played 396 s against 402 s), the
+    /// 11 clips that fall at a quarter speed 9 against 8 (309 s against 355 s), holosoma
+    /// 10.0 s against 10.3 s. The walks' gain comes from double support (0.8 in single
+    /// support and 0.5 in double: walks 12; the reverse: 14).
     pub k_zmp: f64,
     /// The desired ZMP and every sole's centre of pressure stay this far (m) inside the
     /// sole's contact rectangle ([`SOLE_HALF_LENGTH_M`] x [`SOLE_HALF_WIDTH_M`]).
@@ -229,7 +237,7 @@ impl Default for BalanceGains {
             replant_yaw_rad: 0.01,
             ik_iterations: 2,
             ik_max_leg_step_rad: 0.05,
-            k_zmp: 0.8,
+            k_zmp: 0.5,
             cop_margin_m: 0.005,
             ref_filter_s: 0.05,
             k_force: 1e-3,
