@@ -1354,7 +1354,7 @@ mod tests {
                 Vector3::from(p).into(),
                 UnitQuaternion::from_euler_angles(rpy[0], rpy[1], rpy[2]),
             ),
-            q: prev.expect("commanded").clone(),
+            q: prev.expect("commanded"),
         });
         for (s, name) in [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE]
             .iter()
