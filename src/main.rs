@@ -805,8 +805,10 @@ fn main() -> Result<()> {
             rerun_spawn,
             json,
         } => {
-            if balance_gains.is_some() && tracker != TrackerKind::Balance {
-                bail!("--balance-gains: the gains of the balance tracker, but --tracker is not balance");
+            if balance_gains.is_some()
+                && !matches!(tracker, TrackerKind::Balance | TrackerKind::Tsid)
+            {
+                bail!("--balance-gains: the gains of the balance and tsid trackers, but --tracker is neither");
             }
             let gains = balance_gains
                 .as_deref()

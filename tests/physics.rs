@@ -412,3 +412,38 @@ fn the_look_ahead_com_plan_lets_a_synthesized_turn_play_through() {
     );
     assert!(unplanned.fell, "without a look-ahead: {unplanned:?}");
 }
+
+#[test]
+fn tsid_tracker_stands_and_plays_a_low_reach() {
+    // the torque-level realization of the stabilizer (experimental; on the dynamic clips
+    // and the walks it falls more than `balance`, see the README) holds a standing pose and
+    // a quasi-static squat to a low shelf, with its torques within the effort limits
+    use wbumi::control::{make_tracker, TrackerKind};
+    let (model, table) = load_g1().unwrap();
+    let config = SimConfig::accurate();
+    let mut tracker = make_tracker(
+        TrackerKind::Tsid,
+        &model,
+        &table,
+        GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    assert_eq!(tracker.name(), "tsid");
+    let s = episode::stand(
+        &model,
+        &table,
+        &config,
+        tracker.as_mut(),
+        &EpisodeOptions {
+            seconds: 5.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(!s.fell && s.pelvis_max_deviation_m < 0.03, "{s:?}");
+    let clip = synth_clip(3, "low_reach");
+    let s = replay_with(TrackerKind::Tsid, &config, &clip, f64::INFINITY);
+    assert!(!s.fell, "{}: fell at {:?}", clip.name, s.fall_time_s);
+    assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+}

@@ -168,7 +168,7 @@ impl SuiteSpec {
         let Some(g) = &self.balance_gains else {
             return Ok(());
         };
-        if self.tracker != TrackerKind::Balance {
+        if !matches!(self.tracker, TrackerKind::Balance | TrackerKind::Tsid) {
             return Err((
                 "balance_gains".into(),
                 format!(

@@ -38,6 +38,11 @@
 //!    weight at its centre of pressure ([`loaded_stance_torques`]), at the measured
 //!    configuration.
 //!
+//! [`BalanceTracker::new_tsid`] realizes steps 4–9 by task-space inverse dynamics instead
+//! ([`super::tsid`]): the desired ZMP `p_ref + tsid_k_zmp (ξ − ξ_ref)` sets the CoM's
+//! pendulum acceleration, and one QP over accelerations and friction-cone contact forces
+//! gives the joint torques (experimental: it falls more than the IK realization).
+//!
 //! What it reads: measured joint positions and velocities, measured base pose and velocity
 //! (joint encoders, IMU and a state estimator) and the normal force of each foot's ground
 //! contact ([`super::FootContact`], as foot force sensors give it). Nothing else of the
@@ -47,6 +52,7 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
 use super::pd::{loaded_stance_torques, SoleLoad};
 use super::preview::{support_zmp, ComPlanner};
+use super::tsid::{SwingGoal, TsidGoals, WholeBodyQp};
 use super::{JointCommand, MeasuredState, Reference, Tracker};
 use crate::generator::ik::{legs_serve_tasks, IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
@@ -212,6 +218,54 @@ pub struct BalanceGains {
     /// `ci-balance` suite at 12 rollouts per cell upright 213 against 205 of 240 (successes
     /// 90 against 91). For every lift, loaded or not, it made walks fall more.
     pub lift_blend_s: f64,
+    /// TSID only ([`super::tsid`]): friction coefficient of the contact forces' linearized
+    /// cones (the simulated ground's is 1.0).
+    pub tsid_friction: f64,
+    /// TSID: damping (1/s) of a planted sole corner's velocity in its contact task.
+    pub tsid_contact_damping: f64,
+    /// TSID: the contact forces act at the corners of the sole's contact rectangle scaled
+    /// by this about its centre (below 1: the centre of pressure kept off the edges, which
+    /// the soles' collision spheres cannot press on without tipping).
+    pub tsid_sole_scale: f64,
+    /// TSID: weight of the root's rows of the equations of motion.
+    pub tsid_dynamics_weight: f64,
+    /// TSID: weight of the planted soles' no-acceleration task.
+    pub tsid_contact_weight: f64,
+    /// TSID: weight of the horizontal CoM acceleration task.
+    pub tsid_com_weight: f64,
+    /// TSID: weight of the vertical CoM damping task.
+    pub tsid_com_z_weight: f64,
+    /// TSID: damping (1/s) of the CoM's vertical velocity.
+    pub tsid_com_z_damping: f64,
+    /// TSID: the most (m/s²) a swing sole's PD law may ask (its rotation: this over the
+    /// sole's half length, rad/s²).
+    pub tsid_swing_max_acc: f64,
+    /// TSID: DCM feedback gain of the desired ZMP, `p = p_ref + k (ξ − ξ_ref)` (above 1
+    /// the DCM error decays).
+    pub tsid_k_zmp: f64,
+    /// TSID: stiffness (1/s²) of the pelvis height and orientation tasks (critically
+    /// damped, as every TSID PD law).
+    pub tsid_pelvis_kp: f64,
+    /// TSID: weight of the pelvis orientation task.
+    pub tsid_pelvis_weight: f64,
+    /// TSID: weight of the pelvis height task (low: a retargeted reference's pelvis often
+    /// sits higher than the legs reach with both soles flat).
+    pub tsid_height_weight: f64,
+    /// TSID: stiffness (1/s²) of the swing soles' pose tasks.
+    pub tsid_swing_kp: f64,
+    /// TSID: weight of the swing soles' pose tasks.
+    pub tsid_swing_weight: f64,
+    /// TSID: stiffness (1/s²) of the joint posture task.
+    pub tsid_posture_kp: f64,
+    /// TSID: weight of the upper body's posture task.
+    pub tsid_posture_weight: f64,
+    /// TSID: weight of the legs' posture task.
+    pub tsid_leg_posture_weight: f64,
+    /// TSID: scale of the inner PD gains around the solved motion.
+    pub tsid_pd_scale: f64,
+    /// TSID: how far ahead (in control ticks) the inner PD's targets sit on the solved
+    /// motion.
+    pub tsid_lead: f64,
 }
 
 /// Half length (m) of the G1 sole's contact rectangle about the sole frame (x, forward).
@@ -251,6 +305,26 @@ impl Default for BalanceGains {
             plan_margin_double_m: 0.045,
             lift_load_share: 0.1,
             lift_blend_s: 0.2,
+            tsid_friction: 0.6,
+            tsid_contact_damping: 10.0,
+            tsid_sole_scale: 0.75,
+            tsid_dynamics_weight: 1e4,
+            tsid_contact_weight: 1e4,
+            tsid_com_weight: 10.0,
+            tsid_com_z_weight: 10.0,
+            tsid_com_z_damping: 10.0,
+            tsid_swing_max_acc: 20.0,
+            tsid_k_zmp: 2.0,
+            tsid_pelvis_kp: 100.0,
+            tsid_pelvis_weight: 10.0,
+            tsid_height_weight: 1.0,
+            tsid_swing_kp: 400.0,
+            tsid_swing_weight: 10.0,
+            tsid_posture_kp: 100.0,
+            tsid_posture_weight: 1.0,
+            tsid_leg_posture_weight: 1e-3,
+            tsid_pd_scale: 1.0,
+            tsid_lead: 0.5,
         }
     }
 }
@@ -333,6 +407,15 @@ pub struct BalanceTracker {
     ahead_fresh: bool,
     /// What the last balancing tick computed (none before the first).
     telemetry: Option<BalanceTelemetry>,
+    /// The torque-level realization ([`super::tsid`]) in place of the IK, when chosen.
+    tsid: Option<TsidState>,
+}
+
+/// The TSID realization's state.
+struct TsidState {
+    qp: WholeBodyQp,
+    /// Each swing sole's target at the last tick (for its target velocity).
+    prev_swing: [Option<Isometry3<f64>>; 2],
 }
 
 /// A sole the reference lifted while it was loaded, being let go
@@ -490,8 +573,26 @@ impl BalanceTracker {
             ahead: Vec::new(),
             ahead_fresh: false,
             telemetry: None,
+            tsid: None,
             model: model.clone(),
         })
+    }
+
+    /// The same stabilizer realized by task-space inverse dynamics ([`super::tsid`]) instead
+    /// of the IK: joint torques from a QP over accelerations and friction-cone contact
+    /// forces, the inner PD held on the solved motion (the IK remains the fallback of a
+    /// tick whose QP fails).
+    pub fn new_tsid(
+        model: &RobotModel,
+        table: &ActuatorTable,
+        control_dt: f64,
+    ) -> Result<Self, crate::generator::ik::IkError> {
+        let mut t = Self::new(model, table, control_dt)?;
+        t.tsid = Some(TsidState {
+            qp: WholeBodyQp::new(model, table, t.soles, t.gravity),
+            prev_swing: [None, None],
+        });
+        Ok(t)
     }
 
     /// Plain PD on the reference (no stance, or the IK failed).
@@ -714,7 +815,11 @@ fn rollpitch(v: Vector3<f64>, yaw_axis: &Vector3<f64>) -> Vector3<f64> {
 
 impl Tracker for BalanceTracker {
     fn name(&self) -> &str {
-        "balance"
+        if self.tsid.is_some() {
+            "tsid"
+        } else {
+            "balance"
+        }
     }
 
     fn effort(&self) -> &[f64] {
@@ -785,6 +890,10 @@ impl Tracker for BalanceTracker {
             self.last_stance_target = [None, None];
             self.lift_off = [None, None];
             self.planner.reset();
+            if let Some(ts) = self.tsid.as_mut() {
+                ts.prev_swing = [None, None];
+                ts.qp.reset();
+            }
             return self.fallback(reference);
         }
         // a sole touches down when it is down and pressing on the ground (a robot without
@@ -1040,6 +1149,82 @@ impl Tracker for BalanceTracker {
             com_xy: Some(com_cmd),
             posture: Some(reference.config.q.clone()),
         };
+        // (5') the torque-level realization ([`BalanceTracker::new_tsid`]): the same goals,
+        // with the CoM's acceleration set by the desired ZMP, go to the whole-body QP
+        if let Some(ts) = self.tsid.as_mut() {
+            let dt = self.control_dt;
+            let swing = [0, 1].map(|s| match targets.soles[s] {
+                SoleTarget::Swing(pose) => {
+                    let (lin_vel, ang_vel) = match ts.prev_swing[s] {
+                        Some(p) => (
+                            (pose.translation.vector - p.translation.vector) / dt,
+                            (pose.rotation * p.rotation.inverse()).scaled_axis() / dt,
+                        ),
+                        None => (Vector3::zeros(), Vector3::zeros()),
+                    };
+                    ts.prev_swing[s] = Some(pose);
+                    Some(SwingGoal {
+                        pose,
+                        lin_vel,
+                        ang_vel,
+                    })
+                }
+                _ => {
+                    ts.prev_swing[s] = None;
+                    None
+                }
+            });
+            let p_des = zmp_ref + (xi - xi_ref) * g.tsid_k_zmp;
+            let goals = TsidGoals {
+                contact: self.planted.map(|p| p.is_some()),
+                swing,
+                com_acc_xy: (com.xy() - p_des) * (omega * omega),
+                pelvis_rotation: r_cmd,
+                pelvis_height: reference.config.base.translation.vector.z,
+                posture: &reference.config.q,
+                posture_qd: &reference.qd,
+            };
+            let mut v = Vec::with_capacity(model.nv());
+            v.extend_from_slice(measured.base_lin_vel.as_slice());
+            v.extend_from_slice(measured.base_ang_vel.as_slice());
+            v.extend_from_slice(&measured.qd);
+            if let Ok(sol) = ts
+                .qp
+                .solve(model, &measured.config, &fk_meas, &v, &goals, &g)
+            {
+                if let Some(t) = self.telemetry.as_mut() {
+                    // what the QP asks of the ground, in place of the IK path's ZMP split
+                    t.zmp_desired = [p_des.x, p_des.y];
+                    let fz = sol.sole_force.map(|f| f.z.max(0.0));
+                    let total = (fz[0] + fz[1]).max(1e-9);
+                    t.share = fz.map(|f| f / total);
+                    t.cop = sol.sole_cop.map(|c| [c.x, c.y]);
+                }
+                let lead = g.tsid_lead * dt;
+                let ndof = measured.qd.len();
+                let acc = |d: usize| sol.acc[6 + d];
+                let q = (0..ndof)
+                    .map(|d| {
+                        measured.config.q[d] + measured.qd[d] * lead + 0.5 * acc(d) * lead * lead
+                    })
+                    .collect();
+                let qd = (0..ndof).map(|d| measured.qd[d] + acc(d) * lead).collect();
+                self.prev_cmd = None;
+                return JointCommand {
+                    q,
+                    qd,
+                    kp: self.kp.iter().map(|k| k * g.tsid_pd_scale).collect(),
+                    kd: self.kd.iter().map(|k| k * g.tsid_pd_scale).collect(),
+                    tau_ff: sol
+                        .tau
+                        .iter()
+                        .zip(&self.effort)
+                        .map(|(t, e)| t.clamp(-e, *e))
+                        .collect(),
+                };
+            }
+            // the QP failed: this tick goes by the IK
+        }
         let start = Configuration {
             base: measured.config.base,
             q: self

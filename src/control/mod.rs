@@ -6,6 +6,7 @@ pub mod balance;
 pub mod feasibility;
 pub mod pd;
 pub mod preview;
+pub mod tsid;
 
 pub use balance::{BalanceGains, BalanceTelemetry, BalanceTracker};
 pub use pd::{pd_law_torque, quasi_static_torques, GravityFeedForward, PdTracker};
@@ -86,6 +87,9 @@ pub enum TrackerKind {
     Pd,
     /// The balancing tracker ([`BalanceTracker`]).
     Balance,
+    /// The balancing tracker's stabilizer realized by task-space inverse dynamics
+    /// ([`BalanceTracker::new_tsid`], [`tsid`]).
+    Tsid,
 }
 
 /// Builds a tracker of `kind` for `model` at control period `control_dt` (the balance
@@ -120,6 +124,11 @@ pub fn make_tracker_with_gains(
         TrackerKind::Pd => Box::new(PdTracker::new(model, table, gravity_ff)),
         TrackerKind::Balance => {
             let mut tracker = BalanceTracker::new(model, table, control_dt)?;
+            tracker.gains = balance_gains.clone();
+            Box::new(tracker)
+        }
+        TrackerKind::Tsid => {
+            let mut tracker = BalanceTracker::new_tsid(model, table, control_dt)?;
             tracker.gains = balance_gains.clone();
             Box::new(tracker)
         }
