@@ -12,7 +12,8 @@
 //! - **contacts**: each planted sole's corners do not accelerate (`J_c a + J̇_c v =
 //!   −k_v J_c v`, damping any slip);
 //! - **CoM**: the horizontal CoM acceleration of the linear inverted pendulum about the
-//!   desired ZMP, `c̈ = ω² (c − p)`, with `p = p_ref + k (ξ − ξ_ref)`;
+//!   desired ZMP, `c̈ = ω² (c − p)`, with `p = p_ref + k (ξ − ξ_ref)`; vertically, the CoM's
+//!   velocity damped;
 //! - **pelvis**: height and orientation (PD laws on the root's own accelerations);
 //! - **swing soles**: PD laws toward the anchored reference pose and velocity;
 //! - **posture**: each joint toward the reference (PD), the legs weighted far below the
@@ -22,9 +23,11 @@
 //! (armature included), and go to the inner PD as feed-forward, with the position and
 //! velocity targets at the solved motion a fraction of a tick ahead: the inner PD then only
 //! corrects what the 50 Hz model gets wrong between ticks. Because the contact forces are
-//! unilateral and inside their friction cones, a reference whose ZMP leaves the support is
-//! followed only as far as the ground can carry it; the remainder shows as a CoM error,
-//! not as a push that throws the robot.
+//! unilateral and inside their friction cones (at the corners of the sole rectangle scaled
+//! by [`BalanceGains::tsid_sole_scale`]), the QP follows a reference whose ZMP leaves the
+//! support only as far as its model of the ground can carry it. Measured, that model is
+//! where it falls short: the forces it plans are not the ones the feet carry under the
+//! stiff inner PD (see the README's *Trackers*), and it falls more than the IK realization.
 //!
 //! What it reads: the measured configuration and velocity (joint encoders, IMU, state
 //! estimator) and which soles the stabilizer has planted. The QP is dense (up to 67
@@ -424,13 +427,34 @@ mod tests {
     use super::*;
     use crate::robot::{g1_frames, load_g1, standing::standing_configuration};
 
-    fn setup() -> (RobotModel, ActuatorTable, WholeBodyQp, Configuration) {
+    /// The G1 standing at rest, its poses, a QP for it and the default gains.
+    struct Fixture {
+        model: RobotModel,
+        qp: WholeBodyQp,
+        cfg: Configuration,
+        fk: LinkPoses,
+        /// Generalized velocity (zero).
+        v: Vec<f64>,
+        /// Joint velocity targets (zero).
+        qd: Vec<f64>,
+        gains: BalanceGains,
+    }
+
+    fn setup() -> Fixture {
         let (model, table) = load_g1().unwrap();
         let soles =
             [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|f| model.link_index(f).unwrap());
         let qp = WholeBodyQp::new(&model, &table, soles, 9.81);
         let cfg = standing_configuration(&model, &table);
-        (model, table, qp, cfg)
+        Fixture {
+            fk: model.forward_kinematics(&cfg),
+            v: vec![0.0; model.nv()],
+            qd: vec![0.0; model.ndof()],
+            gains: BalanceGains::default(),
+            model,
+            qp,
+            cfg,
+        }
     }
 
     fn goals_at<'a>(cfg: &'a Configuration, qd: &'a [f64], com_acc: Vector2<f64>) -> TsidGoals<'a> {
@@ -447,21 +471,11 @@ mod tests {
 
     #[test]
     fn standing_still_the_soles_carry_the_weight_and_nothing_accelerates() {
-        let (model, _, mut qp, cfg) = setup();
-        let fk = model.forward_kinematics(&cfg);
-        let v = vec![0.0; model.nv()];
-        let qd = vec![0.0; model.ndof()];
-        let g = BalanceGains::default();
-        let sol = qp
-            .solve(
-                &model,
-                &cfg,
-                &fk,
-                &v,
-                &goals_at(&cfg, &qd, Vector2::zeros()),
-                &g,
-            )
-            .unwrap();
+        let mut f = setup();
+        let (model, cfg, fk, v, qd, g) = (&f.model, &f.cfg, &f.fk, &f.v, &f.qd, &f.gains);
+        let sol =
+            f.qp.solve(model, cfg, fk, v, &goals_at(cfg, qd, Vector2::zeros()), g)
+                .unwrap();
         let weight = model.total_mass() * 9.81;
         let total = sol.sole_force[0] + sol.sole_force[1];
         assert!(
@@ -471,7 +485,7 @@ mod tests {
         assert!(total.xy().norm() < 0.01 * weight, "{total:?}");
         assert!(sol.acc.amax() < 0.05, "{}", sol.acc.amax());
         // the torques are the static ones: M·0 + h = Sᵀτ + Σ J_cᵀ f at every joint
-        let bias = model.inverse_dynamics(&cfg, &v, &v, &Vector3::new(0.0, 0.0, -9.81));
+        let bias = model.inverse_dynamics(cfg, v, v, &Vector3::new(0.0, 0.0, -9.81));
         let knee = model.dof_index("left_knee_joint").unwrap();
         assert!(
             sol.tau[knee].abs() > 1.0,
@@ -489,13 +503,10 @@ mod tests {
     fn the_contact_forces_stay_in_their_friction_cones_whatever_the_com_asks() {
         // a sideways CoM acceleration of 20 m/s² needs more friction than μ = 0.6 gives:
         // the QP gives up part of it rather than pulling on or sliding along the ground
-        let (model, _, mut qp, cfg) = setup();
-        let fk = model.forward_kinematics(&cfg);
-        let v = vec![0.0; model.nv()];
-        let qd = vec![0.0; model.ndof()];
-        let g = BalanceGains::default();
-        let goals = goals_at(&cfg, &qd, Vector2::new(0.0, 20.0));
-        let sol = qp.solve(&model, &cfg, &fk, &v, &goals, &g).unwrap();
+        let mut f = setup();
+        let (model, cfg, fk, v, qd, g) = (&f.model, &f.cfg, &f.fk, &f.v, &f.qd, &f.gains);
+        let goals = goals_at(cfg, qd, Vector2::new(0.0, 20.0));
+        let sol = f.qp.solve(model, cfg, fk, v, &goals, g).unwrap();
         let mu = g.tsid_friction;
         for f in sol.sole_force {
             assert!(f.z >= -1e-9, "{f:?}");
@@ -511,8 +522,8 @@ mod tests {
             "pushes towards the goal: {total:?}"
         );
         // a reachable one (1 m/s²) is met: the soles push the CoM with m c̈
-        let goals = goals_at(&cfg, &qd, Vector2::new(0.0, 1.0));
-        let sol = qp.solve(&model, &cfg, &fk, &v, &goals, &g).unwrap();
+        let goals = goals_at(cfg, qd, Vector2::new(0.0, 1.0));
+        let sol = f.qp.solve(model, cfg, fk, v, &goals, g).unwrap();
         let total = sol.sole_force[0] + sol.sole_force[1];
         let want = model.total_mass() * 1.0;
         assert!((total.y - want).abs() < 0.1 * want, "{total:?} vs {want}");
@@ -520,24 +531,21 @@ mod tests {
 
     #[test]
     fn a_swing_sole_is_accelerated_towards_its_target_and_carries_no_force() {
-        let (model, _, mut qp, cfg) = setup();
-        let fk = model.forward_kinematics(&cfg);
-        let v = vec![0.0; model.nv()];
-        let qd = vec![0.0; model.ndof()];
-        let g = BalanceGains::default();
-        let right = qp.soles[1];
+        let mut f = setup();
+        let (model, cfg, fk, v, qd, g) = (&f.model, &f.cfg, &f.fk, &f.v, &f.qd, &f.gains);
+        let right = f.qp.soles[1];
         let mut target = fk.poses[right];
         target.translation.vector.z += 0.05;
-        let mut goals = goals_at(&cfg, &qd, Vector2::zeros());
+        let mut goals = goals_at(cfg, qd, Vector2::zeros());
         goals.contact = [true, false];
         goals.swing[1] = Some(SwingGoal {
             pose: target,
             lin_vel: Vector3::zeros(),
             ang_vel: Vector3::zeros(),
         });
-        let sol = qp.solve(&model, &cfg, &fk, &v, &goals, &g).unwrap();
+        let sol = f.qp.solve(model, cfg, fk, v, &goals, g).unwrap();
         assert_eq!(sol.sole_force[1], Vector3::zeros());
-        let jac = model.frame_jacobian(&fk, right);
+        let jac = model.frame_jacobian(fk, right);
         let acc = &jac * &sol.acc;
         // at rest the drift is zero: the sole's acceleration is most of the PD law's,
         // 400 × 0.05 (the rest given up to the CoM and pelvis tasks it disturbs)
@@ -547,7 +555,7 @@ mod tests {
             "{} vs {want}",
             acc[2]
         );
-        let left = (&model.frame_jacobian(&fk, qp.soles[0]) * &sol.acc).norm();
+        let left = (&model.frame_jacobian(fk, f.qp.soles[0]) * &sol.acc).norm();
         assert!(left < 0.05, "the planted sole stays: {left}");
     }
 }
