@@ -494,7 +494,7 @@ struct AheadSample {
 }
 
 /// The dofs on the chain from the root to `link`, root first.
-fn chain_dofs(model: &RobotModel, link: usize) -> Vec<usize> {
+pub(crate) fn chain_dofs(model: &RobotModel, link: usize) -> Vec<usize> {
     let mut dofs = Vec::new();
     let mut l = link;
     while let Some(j) = model.links[l].parent_joint {
@@ -589,7 +589,7 @@ impl BalanceTracker {
     ) -> Result<Self, crate::generator::ik::IkError> {
         let mut t = Self::new(model, table, control_dt)?;
         t.tsid = Some(TsidState {
-            qp: WholeBodyQp::new(model, table, t.soles, t.gravity),
+            qp: WholeBodyQp::new(model, table, t.soles, &t.leg_dofs, t.gravity),
             prev_swing: [None, None],
         });
         Ok(t)
@@ -974,7 +974,8 @@ impl Tracker for BalanceTracker {
         v.extend_from_slice(measured.base_ang_vel.as_slice());
         v.extend_from_slice(&measured.qd);
         let com = model.center_of_mass(&fk_meas);
-        let com_vel = &jc * nalgebra::DVector::from_vec(v);
+        let v = nalgebra::DVector::from_vec(v);
+        let com_vel = &jc * &v;
         let omega = (self.gravity / com.z.max(0.3)).sqrt();
         let xi = com.xy() + com_vel.fixed_rows::<2>(0) / omega;
         let to_measured =
@@ -1184,13 +1185,9 @@ impl Tracker for BalanceTracker {
                 posture: &reference.config.q,
                 posture_qd: &reference.qd,
             };
-            let mut v = Vec::with_capacity(model.nv());
-            v.extend_from_slice(measured.base_lin_vel.as_slice());
-            v.extend_from_slice(measured.base_ang_vel.as_slice());
-            v.extend_from_slice(&measured.qd);
-            if let Ok(sol) = ts
-                .qp
-                .solve(model, &measured.config, &fk_meas, &v, &goals, &g)
+            if let Ok(sol) =
+                ts.qp
+                    .solve(model, &measured.config, &fk_meas, v.as_slice(), &goals, &g)
             {
                 if let Some(t) = self.telemetry.as_mut() {
                     // what the QP asks of the ground, in place of the IK path's ZMP split

@@ -109,7 +109,7 @@ pub enum TsidError {
 pub struct WholeBodyQp {
     armature: Vec<f64>,
     soles: [usize; 2],
-    /// Whether each dof moves a leg (hip, knee, ankle).
+    /// Whether each dof moves a leg.
     leg: Vec<bool>,
 
     /// The active set of the last solve and the contact set it was for.
@@ -135,19 +135,22 @@ fn add_rows(
 
 impl WholeBodyQp {
     /// A QP for `model` with the actuator table's armature under `gravity` (m/s², along
-    /// −z); `soles` are the sole frames.
-    pub fn new(model: &RobotModel, table: &ActuatorTable, soles: [usize; 2], gravity: f64) -> Self {
+    /// −z); `soles` are the sole frames and `leg_dofs` each leg's dofs (pelvis to sole).
+    pub fn new(
+        model: &RobotModel,
+        table: &ActuatorTable,
+        soles: [usize; 2],
+        leg_dofs: &[Vec<usize>; 2],
+        gravity: f64,
+    ) -> Self {
+        let mut leg = vec![false; model.ndof()];
+        for &d in leg_dofs.iter().flatten() {
+            leg[d] = true;
+        }
         Self {
             armature: table.joints.iter().map(|j| j.armature).collect(),
             soles,
-            leg: model
-                .dof_joints
-                .iter()
-                .map(|&j| {
-                    let name = &model.joints[j].name;
-                    name.contains("hip") || name.contains("knee") || name.contains("ankle")
-                })
-                .collect(),
+            leg,
             warm: None,
             jac: DMatrix::zeros(6, model.nv()),
             gravity,
@@ -425,6 +428,7 @@ impl WholeBodyQp {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::balance::chain_dofs;
     use crate::robot::{g1_frames, load_g1, standing::standing_configuration};
 
     /// The G1 standing at rest, its poses, a QP for it and the default gains.
@@ -444,7 +448,8 @@ mod tests {
         let (model, table) = load_g1().unwrap();
         let soles =
             [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|f| model.link_index(f).unwrap());
-        let qp = WholeBodyQp::new(&model, &table, soles, 9.81);
+        let legs = soles.map(|l| chain_dofs(&model, l));
+        let qp = WholeBodyQp::new(&model, &table, soles, &legs, 9.81);
         let cfg = standing_configuration(&model, &table);
         Fixture {
             fk: model.forward_kinematics(&cfg),
