@@ -118,25 +118,7 @@ fn balance_tracker_holds_stance_and_a_slow_weight_shift() {
     use wbumi::motion::Motion;
     let (model, table) = load_g1().unwrap();
     let config = SimConfig::accurate();
-    let mut tracker = make_tracker(
-        TrackerKind::Balance,
-        &model,
-        &table,
-        GravityFeedForward::Stance,
-        0.02,
-    )
-    .unwrap();
-    let s = episode::stand(
-        &model,
-        &table,
-        &config,
-        tracker.as_mut(),
-        &EpisodeOptions {
-            seconds: 5.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let s = stand_with(TrackerKind::Balance, &config, 5.0);
     assert!(!s.fell && s.pelvis_max_deviation_m < 0.03, "{s:?}");
     // a synthesized weight shift (CoM onto one foot over 1.3-2 s and back)
     let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
@@ -319,10 +301,12 @@ fn synth_clip(seed: u64, category: &str) -> wbumi::motion::Motion {
         .unwrap_or_else(|| panic!("a {category} among 300 clips"))
 }
 
-fn replay_with(
+/// `kind` replaying `clip` (none: holding the standing pose) for `seconds` in `config`'s
+/// physics.
+fn play_with(
     kind: wbumi::control::TrackerKind,
     config: &SimConfig,
-    clip: &wbumi::motion::Motion,
+    clip: Option<&wbumi::motion::Motion>,
     seconds: f64,
 ) -> episode::EpisodeSummary {
     let (model, table) = load_g1().unwrap();
@@ -333,9 +317,31 @@ fn replay_with(
         seconds,
         ..Default::default()
     };
-    episode::replay(&model, &table, config, tracker.as_mut(), clip, &opts)
-        .unwrap()
-        .0
+    match clip {
+        Some(clip) => {
+            episode::replay(&model, &table, config, tracker.as_mut(), clip, &opts)
+                .unwrap()
+                .0
+        }
+        None => episode::stand(&model, &table, config, tracker.as_mut(), &opts).unwrap(),
+    }
+}
+
+fn stand_with(
+    kind: wbumi::control::TrackerKind,
+    config: &SimConfig,
+    seconds: f64,
+) -> episode::EpisodeSummary {
+    play_with(kind, config, None, seconds)
+}
+
+fn replay_with(
+    kind: wbumi::control::TrackerKind,
+    config: &SimConfig,
+    clip: &wbumi::motion::Motion,
+    seconds: f64,
+) -> episode::EpisodeSummary {
+    play_with(kind, config, Some(clip), seconds)
 }
 
 #[test]
@@ -418,29 +424,10 @@ fn tsid_tracker_stands_and_plays_a_low_reach() {
     // the torque-level realization of the stabilizer (experimental; on the dynamic clips
     // and the walks it falls more than `balance`, see the README) holds a standing pose and
     // a quasi-static squat to a low shelf, with its torques within the effort limits
-    use wbumi::control::{make_tracker, TrackerKind};
-    let (model, table) = load_g1().unwrap();
+    use wbumi::control::TrackerKind;
     let config = SimConfig::accurate();
-    let mut tracker = make_tracker(
-        TrackerKind::Tsid,
-        &model,
-        &table,
-        GravityFeedForward::Stance,
-        0.02,
-    )
-    .unwrap();
-    assert_eq!(tracker.name(), "tsid");
-    let s = episode::stand(
-        &model,
-        &table,
-        &config,
-        tracker.as_mut(),
-        &EpisodeOptions {
-            seconds: 5.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let s = stand_with(TrackerKind::Tsid, &config, 5.0);
+    assert_eq!(s.tracker, "tsid");
     assert!(!s.fell && s.pelvis_max_deviation_m < 0.03, "{s:?}");
     let clip = synth_clip(3, "low_reach");
     let s = replay_with(TrackerKind::Tsid, &config, &clip, f64::INFINITY);
