@@ -3,7 +3,7 @@
 //! whole-body motion generation (Whole-Body UMI) on the Unitree G1.
 //!
 //! Modules follow the data flow: [`robot`] → [`motion`] → [`scenario`] → [`generator`] → [`deploy`] →
-//! [`control`] → [`sim`] → [`bench`] → [`log`].
+//! [`control`] → [`sim`] → [`bench`](mod@bench) → [`log`].
 //! The paper's metrics live in the `wbumi-metrics` crate (`metrics/`); the learned motion
 //! FID encoder in [`fid`].
 

@@ -20,9 +20,9 @@
 //! | 71..73 | left/right foot contact (0/1) | 2 |
 //!
 //! EE condition, per frame (50): per hand, position from its initial position in the heading
-//! frame (3) and 6D of `R₀ᵀ R` (6) [18]; initial heights (2); initial heading-frame 6D
+//! frame (3) and 6D of `R₀ᵀ R` (6), 18 in all; initial heights (2); initial heading-frame 6D
 //! orientations (12); per hand, position increment in the heading frame (3) and 6D of
-//! `R_{i−1}ᵀ R_i` (6) [18]. The layout is: `[rel_L(9), rel_R(9), h_L, h_R, anchor_L(6),
+//! `R_{i−1}ᵀ R_i` (6), 18 in all. The layout is: `[rel_L(9), rel_R(9), h_L, h_R, anchor_L(6),
 //! anchor_R(6), inc_L(9), inc_R(9)]`.
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
