@@ -45,7 +45,7 @@ fn g1_stands_ten_seconds_in_both_physics_modes() {
             config.name,
             s.max_tilt_deg
         );
-        assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+        assert!(never_saturated(&s), "{s:?}");
     }
 }
 
@@ -144,7 +144,7 @@ fn balance_tracker_holds_stance_and_a_slow_weight_shift() {
     )
     .unwrap();
     assert!(!s.fell, "{}: fell at {:?}", clip.name, s.fall_time_s);
-    assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+    assert!(never_saturated(&s), "{s:?}");
 }
 
 #[test]
@@ -301,6 +301,12 @@ fn synth_clip(seed: u64, category: &str) -> wbumi::motion::Motion {
         .unwrap_or_else(|| panic!("a {category} among 300 clips"))
 }
 
+/// Whether no joint's torque ever reached its effort limit: the PD law clamps there, so a
+/// saturated joint's ratio is exactly 1.
+fn never_saturated(s: &episode::EpisodeSummary) -> bool {
+    s.max_torque_ratio < 1.0
+}
+
 /// `kind` replaying `clip` (none: holding the standing pose) for `seconds` in `config`'s
 /// physics.
 fn play_with(
@@ -356,7 +362,7 @@ fn balance_tracker_plays_squats_and_low_picks_in_both_physics_modes() {
                 "{} ({}, {} physics): fell at {:?}",
                 clip.name, category, config.name, s.fall_time_s
             );
-            assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+            assert!(never_saturated(&s), "{s:?}");
         }
     }
 }
@@ -412,7 +418,8 @@ fn the_look_ahead_com_plan_lets_a_synthesized_turn_play_through() {
         .look_ahead_s);
     let unplanned = run(0.0);
     assert!(
-        !planned.fell && planned.max_torque_ratio <= 1.0 + 1e-12,
+        // (a joint does reach its effort limit on this turn: the torques are not checked)
+        !planned.fell,
         "with the look-ahead: fell at {:?}",
         planned.fall_time_s
     );
@@ -432,5 +439,5 @@ fn tsid_tracker_stands_and_plays_a_low_reach() {
     let clip = synth_clip(3, "low_reach");
     let s = replay_with(TrackerKind::Tsid, &config, &clip, f64::INFINITY);
     assert!(!s.fell, "{}: fell at {:?}", clip.name, s.fall_time_s);
-    assert!(s.max_torque_ratio <= 1.0 + 1e-12);
+    assert!(never_saturated(&s), "{s:?}");
 }
