@@ -806,9 +806,7 @@ fn main() -> Result<()> {
             rerun_spawn,
             json,
         } => {
-            if balance_gains.is_some()
-                && !matches!(tracker, TrackerKind::Balance | TrackerKind::Tsid)
-            {
+            if balance_gains.is_some() && !tracker.uses_balance_gains() {
                 bail!("--balance-gains: the gains of the balance and tsid trackers, but --tracker is neither");
             }
             let gains = balance_gains

@@ -168,11 +168,11 @@ impl SuiteSpec {
         let Some(g) = &self.balance_gains else {
             return Ok(());
         };
-        if !matches!(self.tracker, TrackerKind::Balance | TrackerKind::Tsid) {
+        if !self.tracker.uses_balance_gains() {
             return Err((
                 "balance_gains".into(),
                 format!(
-                    "set, but the tracker is `{}`, not `balance`",
+                    "set, but the tracker is `{}`, not `balance` or `tsid`",
                     tracker_name(self.tracker)
                 ),
             ));

@@ -92,6 +92,14 @@ pub enum TrackerKind {
     Tsid,
 }
 
+impl TrackerKind {
+    /// Whether the tracker takes [`BalanceGains`]: the balancing tracker and its TSID
+    /// realization.
+    pub fn uses_balance_gains(self) -> bool {
+        matches!(self, Self::Balance | Self::Tsid)
+    }
+}
+
 /// Builds a tracker of `kind` for `model` at control period `control_dt` (the balance
 /// tracker with its default gains).
 pub fn make_tracker(
@@ -122,13 +130,12 @@ pub fn make_tracker_with_gains(
 ) -> Result<Box<dyn Tracker>, crate::generator::ik::IkError> {
     Ok(match kind {
         TrackerKind::Pd => Box::new(PdTracker::new(model, table, gravity_ff)),
-        TrackerKind::Balance => {
-            let mut tracker = BalanceTracker::new(model, table, control_dt)?;
-            tracker.gains = balance_gains.clone();
-            Box::new(tracker)
-        }
-        TrackerKind::Tsid => {
-            let mut tracker = BalanceTracker::new_tsid(model, table, control_dt)?;
+        TrackerKind::Balance | TrackerKind::Tsid => {
+            let mut tracker = if kind == TrackerKind::Tsid {
+                BalanceTracker::new_tsid(model, table, control_dt)?
+            } else {
+                BalanceTracker::new(model, table, control_dt)?
+            };
             tracker.gains = balance_gains.clone();
             Box::new(tracker)
         }
