@@ -1542,7 +1542,7 @@ fn main() -> Result<()> {
                 let rnea = time_us(&|| model.inverse_dynamics(&stand, &v, &v, &g)[0]);
                 let mass = time_us(&|| model.mass_matrix(&stand)[(0, 0)]);
                 println!(
-                    "inverse dynamics (RNEA) {rnea:.1} us, mass matrix {mass:.0} us per call \
+                    "inverse dynamics (RNEA) {rnea:.1} us, mass matrix {mass:.1} us per call \
                      (G1, one thread)"
                 );
                 println!(

@@ -150,24 +150,108 @@ impl RobotModel {
         tau
     }
 
-    /// The joint-space mass matrix `M(q)` (nv x nv, symmetric positive definite), a column of
-    /// unit acceleration at a time through [`Self::inverse_dynamics`] with no velocity and no
-    /// gravity. Rotor armature is not included. Cost on the G1: 35 inverse dynamics calls,
-    /// about 130 µs (`wbumi check-references` prints it; one call is about 4 µs); the
-    /// composite-rigid-body algorithm would be several times faster where that matters.
+    /// The joint-space mass matrix `M(q)` (nv x nv, symmetric positive definite), by the
+    /// composite-rigid-body algorithm: each link's spatial inertia about the root origin (world
+    /// axes), summed over its subtree, gives the entries `M_ij = S_iᵀ I_c(j) S_j` between a dof
+    /// `i` and every dof `j` at or below it, `S` a dof's motion (its axis, and the velocity it
+    /// gives the point at the root origin). Rotor armature is not included. Cost on the G1:
+    /// a few µs (`wbumi check-references` prints it), where its columns by
+    /// [`Self::inverse_dynamics`] (the same matrix; a test checks it) took about 120 µs.
     pub fn mass_matrix(&self, cfg: &Configuration) -> DMatrix<f64> {
         let nv = self.nv();
-        let zero = vec![0.0; nv];
-        let mut m = DMatrix::zeros(nv, nv);
-        let mut a = vec![0.0; nv];
-        for k in 0..nv {
-            a[k] = 1.0;
-            let col = self.inverse_dynamics(cfg, &zero, &a, &Vector3::zeros());
-            m.set_column(k, &col);
-            a[k] = 0.0;
+        let fk = self.forward_kinematics(cfg);
+        let n = self.links.len();
+        let root = fk.poses[0].translation.vector;
+        // spatial inertias about the root origin in (angular, linear) order: the blocks
+        // I_o = I_c + m [c]ₓ[c]ₓᵀ, m [c]ₓ and m 1, kept as (I_o, m c, m)
+        let mut rot_inertia = vec![nalgebra::Matrix3::zeros(); n];
+        let mut first_moment = vec![Vector3::zeros(); n];
+        let mut mass = vec![0.0; n];
+        for (i, link) in self.links.iter().enumerate() {
+            if link.mass <= 0.0 {
+                continue;
+            }
+            let rot = fk.poses[i].rotation.to_rotation_matrix();
+            let c = fk.poses[i].translation.vector + rot * link.com - root;
+            let cx = c.cross_matrix();
+            rot_inertia[i] = rot * link.inertia * rot.transpose() + link.mass * cx * cx.transpose();
+            first_moment[i] = link.mass * c;
+            mass[i] = link.mass;
         }
-        // the columns are exact up to rounding; make the symmetry exact
-        (&m + m.transpose()) * 0.5
+        // composite inertias: children come after their parents
+        for i in (1..n).rev() {
+            let Some(j) = self.links[i].parent_joint else {
+                continue;
+            };
+            let p = self.joints[j].parent_link;
+            let (ri, fi, mi) = (rot_inertia[i], first_moment[i], mass[i]);
+            rot_inertia[p] += ri;
+            first_moment[p] += fi;
+            mass[p] += mi;
+        }
+        // the force `I S` of a unit motion `S = (ω, v_o)` on a composite: (angular, linear)
+        let force = |k: usize, w: &Vector3<f64>, v: &Vector3<f64>| {
+            let (io, h, m) = (&rot_inertia[k], &first_moment[k], mass[k]);
+            (io * w + h.cross(v), m * v - h.cross(w))
+        };
+        // each dof's motion and the link it moves
+        let mut motion: Vec<(usize, Vector3<f64>, Vector3<f64>)> = Vec::with_capacity(nv);
+        for k in 0..3 {
+            motion.push((0, Vector3::zeros(), Vector3::ith(k, 1.0)));
+        }
+        for k in 0..3 {
+            motion.push((0, Vector3::ith(k, 1.0), Vector3::zeros()));
+        }
+        motion.resize(nv, (0, Vector3::zeros(), Vector3::zeros()));
+        for i in 1..n {
+            let Some(j) = self.links[i].parent_joint else {
+                continue;
+            };
+            let joint = &self.joints[j];
+            let Some(d) = joint.dof else {
+                continue;
+            };
+            let axis = fk.poses[i].rotation * joint.axis.into_inner();
+            let at = fk.poses[i].translation.vector - root;
+            motion[6 + d] = match joint.kind {
+                JointKind::Prismatic => (i, Vector3::zeros(), axis),
+                _ => (i, axis, at.cross(&axis)),
+            };
+        }
+        // the dofs that move each link's joint, from the link up to the root
+        let mut dof_of_link = vec![None; n];
+        for (k, (link, _, _)) in motion.iter().enumerate().skip(6) {
+            dof_of_link[*link] = Some(k);
+        }
+        let mut m = DMatrix::zeros(nv, nv);
+        let dot = |k: usize, f: &(Vector3<f64>, Vector3<f64>)| {
+            motion[k].1.dot(&f.0) + motion[k].2.dot(&f.1)
+        };
+        for j in 0..nv {
+            let (link, w, v) = motion[j];
+            let f = force(link, &w, &v);
+            // the dofs at and above link `j`'s: its own, its ancestors', the root's
+            let mut i = link;
+            if j >= 6 {
+                loop {
+                    if let Some(k) = dof_of_link[i] {
+                        let e = dot(k, &f);
+                        m[(k, j)] = e;
+                        m[(j, k)] = e;
+                    }
+                    match self.links[i].parent_joint {
+                        Some(pj) => i = self.joints[pj].parent_link,
+                        None => break,
+                    }
+                }
+            }
+            for k in 0..6 {
+                let e = dot(k, &f);
+                m[(k, j)] = e;
+                m[(j, k)] = e;
+            }
+        }
+        m
     }
 
     /// The contact wrench a motion needs: the root's rows of [`Self::inverse_dynamics`],
@@ -262,6 +346,17 @@ mod tests {
         assert!(err < 1e-9, "largest difference {err}");
         assert!((m[(0, 0)] - model.total_mass()).abs() < 1e-9);
         assert!(m.clone().cholesky().is_some(), "positive definite");
+    }
+
+    #[test]
+    fn the_mass_matrix_times_an_acceleration_is_the_inverse_dynamics_without_velocity_or_gravity() {
+        // the composite-rigid-body matrix against the recursion it replaced: M a = RNEA(q, 0, a)
+        let (model, cfg, _, a) = g1_state();
+        let zero = vec![0.0; model.nv()];
+        let expected = model.inverse_dynamics(&cfg, &zero, &a, &Vector3::zeros());
+        let got = model.mass_matrix(&cfg) * DVector::from_column_slice(&a);
+        let err = (&got - &expected).abs().max();
+        assert!(err < 1e-9, "largest difference {err}");
     }
 
     #[test]
