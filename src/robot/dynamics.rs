@@ -218,7 +218,7 @@ impl RobotModel {
                 _ => (i, axis, at.cross(&axis)),
             };
         }
-        // the dofs that move each link's joint, from the link up to the root
+        // the dof of each link's parent joint (none for the root and fixed joints)
         let mut dof_of_link = vec![None; n];
         for (k, (link, _, _)) in motion.iter().enumerate().skip(6) {
             dof_of_link[*link] = Some(k);
