@@ -319,13 +319,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_mass_matrix_is_the_sum_of_the_links_inertias_through_their_jacobians() {
-        // M = Σ_i J_c,iᵀ m_i J_c,i + J_ω,iᵀ I_i J_ω,i, from the point Jacobians at each
-        // link's centre of mass: a computation that shares nothing with the recursion
-        let (model, cfg, _, _) = g1_state();
-        let m = model.mass_matrix(&cfg);
-        let fk = model.forward_kinematics(&cfg);
+    /// `M = Σ_i J_c,iᵀ m_i J_c,i + J_ω,iᵀ I_i J_ω,i`, from the point Jacobians at each link's
+    /// centre of mass: a computation that shares nothing with the recursions.
+    fn mass_matrix_from_jacobians(model: &RobotModel, cfg: &Configuration) -> DMatrix<f64> {
+        let fk = model.forward_kinematics(cfg);
         let nv = model.nv();
         let mut expected = DMatrix::zeros(nv, nv);
         for (i, link) in model.links.iter().enumerate() {
@@ -342,10 +339,73 @@ mod tests {
             );
             expected += jv.transpose() * jv * link.mass + jw.transpose() * &inertia * jw;
         }
-        let err = (&m - &expected).abs().max();
+        expected
+    }
+
+    #[test]
+    fn the_mass_matrix_is_the_sum_of_the_links_inertias_through_their_jacobians() {
+        let (model, cfg, _, _) = g1_state();
+        let m = model.mass_matrix(&cfg);
+        let err = (&m - mass_matrix_from_jacobians(&model, &cfg)).abs().max();
         assert!(err < 1e-9, "largest difference {err}");
         assert!((m[(0, 0)] - model.total_mass()).abs() < 1e-9);
         assert!(m.clone().cholesky().is_some(), "positive definite");
+    }
+
+    #[test]
+    fn the_mass_matrix_of_a_branched_tree_with_a_slider_matches_both_other_computations() {
+        // two branches off the base (entries between them are zero) and a prismatic joint,
+        // which the G1 does not have
+        let urdf = r#"<robot name="slider">
+          <link name="base"><inertial><origin xyz="0 0 0"/><mass value="3"/>
+            <inertia ixx="0.2" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.15"/></inertial></link>
+          <link name="arm"><inertial><origin xyz="0.1 0 0.3"/><mass value="1"/>
+            <inertia ixx="0.02" ixy="0.001" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>
+          <link name="rail"><inertial><origin xyz="0 0.05 0.1"/><mass value="0.7"/>
+            <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.01"/></inertial></link>
+          <link name="leg"><inertial><origin xyz="0 0 -0.2"/><mass value="1.5"/>
+            <inertia ixx="0.03" ixy="0" ixz="0.002" iyy="0.03" iyz="0" izz="0.01"/></inertial></link>
+          <joint name="shoulder" type="revolute"><parent link="base"/><child link="arm"/>
+            <origin xyz="0 0.2 0.1" rpy="0.3 0 0"/><axis xyz="0 1 0"/>
+            <limit lower="-3" upper="3" effort="10" velocity="5"/></joint>
+          <joint name="slide" type="prismatic"><parent link="arm"/><child link="rail"/>
+            <origin xyz="0 0 0.5" rpy="0 0.2 0"/><axis xyz="0 0 1"/>
+            <limit lower="-1" upper="1" effort="10" velocity="5"/></joint>
+          <joint name="hip" type="revolute"><parent link="base"/><child link="leg"/>
+            <origin xyz="0 -0.1 -0.1" rpy="0 0 0"/><axis xyz="1 0 0"/>
+            <limit lower="-3" upper="3" effort="10" velocity="5"/></joint>
+        </robot>"#;
+        let model = RobotModel::from_urdf_str(urdf, "slider.urdf").unwrap();
+        assert_eq!(model.nv(), 9);
+        let cfg = Configuration {
+            base: Isometry3::from_parts(
+                Translation3::new(0.4, -0.3, 1.1),
+                UnitQuaternion::from_euler_angles(0.2, 0.1, -0.5),
+            ),
+            q: vec![0.4, 0.15, -0.7],
+        };
+        let m = model.mass_matrix(&cfg);
+        let err = (&m - mass_matrix_from_jacobians(&model, &cfg)).abs().max();
+        assert!(
+            err < 1e-12,
+            "against the Jacobians: largest difference {err}"
+        );
+        let a: Vec<f64> = (0..9).map(|k| ((k as f64) * 1.1 + 0.2).sin()).collect();
+        let zero = vec![0.0; 9];
+        let expected = model.inverse_dynamics(&cfg, &zero, &a, &Vector3::zeros());
+        let err = (&m * DVector::from_column_slice(&a) - expected).abs().max();
+        assert!(err < 1e-12, "against RNEA: largest difference {err}");
+        // the two branches do not couple through the mass matrix
+        let (slide, hip) = (
+            6 + model.dof_index("slide").unwrap(),
+            6 + model.dof_index("hip").unwrap(),
+        );
+        assert_eq!(m[(slide, hip)], 0.0);
+        assert!(
+            m[(slide, slide)] > 0.69 && m[(slide, slide)] < 0.71,
+            "{}",
+            m[(slide, slide)]
+        );
     }
 
     #[test]
