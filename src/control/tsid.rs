@@ -196,11 +196,11 @@ impl WholeBodyQp {
         let vv = DVector::from_column_slice(v);
         let grav = Vector3::new(0.0, 0.0, -gravity);
         // dynamics at the measured state
-        let mut m = model.mass_matrix(cfg);
+        let mut m = model.mass_matrix_at(fk);
         for d in 0..ndof {
             m[(6 + d, 6 + d)] += self.armature[d];
         }
-        let bias = model.inverse_dynamics(cfg, v, &vec![0.0; nv], &grav);
+        let bias = model.inverse_dynamics_at(fk, v, &vec![0.0; nv], &grav);
         // the configurations a little before and after, for the drift terms J̇ v
         let fk_plus = model.forward_kinematics(&cfg.integrate(v, DRIFT_EPS_S));
         let fk_minus = model.forward_kinematics(&cfg.integrate(v, -DRIFT_EPS_S));

@@ -21,7 +21,7 @@
 
 use nalgebra::{DMatrix, DVector, Point3, Vector3};
 
-use super::kinematics::Configuration;
+use super::kinematics::{Configuration, LinkPoses};
 use super::model::{JointKind, RobotModel};
 
 /// The total wrench the ground (or whatever the robot touches) must apply for a motion: the
@@ -69,10 +69,24 @@ impl RobotModel {
         a: &[f64],
         gravity: &Vector3<f64>,
     ) -> DVector<f64> {
+        self.inverse_dynamics_at(&self.forward_kinematics(cfg), v, a, gravity)
+    }
+
+    /// [`Self::inverse_dynamics`] at a configuration whose link poses `fk` the caller has
+    /// already computed.
+    ///
+    /// # Panics
+    /// If `v` or `a` is not of length [`Self::nv`].
+    pub fn inverse_dynamics_at(
+        &self,
+        fk: &LinkPoses,
+        v: &[f64],
+        a: &[f64],
+        gravity: &Vector3<f64>,
+    ) -> DVector<f64> {
         let nv = self.nv();
         assert_eq!(v.len(), nv, "velocity length");
         assert_eq!(a.len(), nv, "acceleration length");
-        let fk = self.forward_kinematics(cfg);
         let n = self.links.len();
         // forward: each link's angular velocity and acceleration, and its origin's linear
         // velocity-free acceleration (classical), all in world axes
@@ -158,8 +172,13 @@ impl RobotModel {
     /// a few µs (`wbumi check-references` prints it), where its columns by
     /// [`Self::inverse_dynamics`] (the same matrix; a test checks it) took about 120 µs.
     pub fn mass_matrix(&self, cfg: &Configuration) -> DMatrix<f64> {
+        self.mass_matrix_at(&self.forward_kinematics(cfg))
+    }
+
+    /// [`Self::mass_matrix`] at a configuration whose link poses `fk` the caller has already
+    /// computed.
+    pub fn mass_matrix_at(&self, fk: &LinkPoses) -> DMatrix<f64> {
         let nv = self.nv();
-        let fk = self.forward_kinematics(cfg);
         let n = self.links.len();
         let root = fk.poses[0].translation.vector;
         // spatial inertias about the root origin in (angular, linear) order: the blocks
