@@ -14,6 +14,7 @@ pub mod fid;
 pub mod generator;
 pub mod log;
 pub mod motion;
+pub mod policy;
 pub mod robot;
 pub mod scenario;
 pub mod sim;

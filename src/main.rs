@@ -15,6 +15,8 @@ use wbumi::robot::{self, ActuatorTable, RobotModel};
 use wbumi::sim::episode::{self, EpisodeOptions, EpisodeSummary};
 use wbumi::sim::SimConfig;
 
+mod cli;
+
 #[derive(Parser)]
 #[command(
     name = "wbumi",
@@ -334,6 +336,15 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run a pretrained G1 policy (holosoma ONNX) in rapier: walk at a velocity command, or
+    /// track the clip a tracking file embeds.
+    Policy {
+        #[command(subcommand)]
+        cmd: cli::policy::PolicyCmd,
+    },
+    /// The sim-to-sim bench of the vendored policies: walks at six commands and the dance,
+    /// in rapier and (with --mujoco SCENE) MuJoCo, side by side.
+    BenchPolicies(cli::policy::BenchPoliciesArgs),
     /// Time the physics of the standing G1 for every preset (and MuJoCo, if available).
     BenchPhysics {
         /// Simulated seconds per configuration.
@@ -655,6 +666,8 @@ fn main() -> Result<()> {
     }
     let cli = Cli::parse();
     match cli.command {
+        Cmd::Policy { cmd } => cli::policy::policy(cmd)?,
+        Cmd::BenchPolicies(args) => cli::policy::bench_policies(args)?,
         Cmd::Info { urdf, json } => {
             let model = match urdf {
                 Some(p) => RobotModel::from_urdf_file(&p)?,

@@ -109,9 +109,21 @@ impl SimConfig {
         }
     }
 
-    /// Looks a preset up by name (`accurate`, `fast`, `reference`).
+    /// The learned trackers' preset: 200 Hz physics (the holosoma policies' training rate)
+    /// with one substep of 5 ms, which their soft PD gains hold.
+    pub fn policy() -> Self {
+        Self {
+            name: "policy".into(),
+            dt: 0.005,
+            substeps: 1,
+            ..Self::accurate()
+        }
+    }
+
+    /// Looks a preset up by name (`accurate`, `fast`, `reference`, `policy`).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
+            "policy" => Some(Self::policy()),
             "accurate" | "default" => Some(Self::accurate()),
             "fast" => Some(Self::fast()),
             "reference" => Some(Self::reference()),

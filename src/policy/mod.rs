@@ -1,0 +1,162 @@
+//! Learned trackers: pretrained G1 policies in ONNX files run as [`Tracker`]s.
+//!
+//! The files are holosoma's (`holosoma-inference` 0.1.3, Apache-2.0; vendored under
+//! `models/policies/`): a locomotion policy that walks at a commanded planar velocity and
+//! yaw rate, and a whole-body tracking policy that plays the dance clip embedded in its file.
+//! [`onnx`] reads and checks a file and runs it on tract; [`obs`] builds the observations
+//! exactly as the package does; [`trackers`] turns them into joint commands at 50 Hz with
+//! the file's own PD gains; [`run`] plays them in rapier and measures them.
+//!
+//! A policy reads only what a G1 measures: joint encoders, the pelvis IMU's orientation and
+//! gyro (and, for tracking, the torso orientation its forward kinematics gives).
+//!
+//! [`Tracker`]: crate::control::Tracker
+
+pub mod bench;
+pub mod obs;
+pub mod onnx;
+pub mod run;
+pub mod trackers;
+pub mod vendored;
+
+use std::path::PathBuf;
+
+pub use onnx::{JointMap, OnnxPolicy, PolicyMetadata, TensorSpec};
+pub use trackers::{LocoPolicyTracker, TrackPolicyTracker, VelocityCommand};
+
+/// Errors from reading, checking or running a policy file.
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    /// The file cannot be read.
+    #[error("{file}: {message}")]
+    Io {
+        /// The file.
+        file: PathBuf,
+        /// What failed.
+        message: String,
+    },
+    /// The file is not a model tract can run.
+    #[error("{file}: {message}")]
+    Onnx {
+        /// The file.
+        file: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A metadata entry is missing or malformed.
+    #[error("{file}: metadata {key}: {message}")]
+    Metadata {
+        /// The file.
+        file: PathBuf,
+        /// The metadata key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An input or output does not have the shape or type wbumi needs.
+    #[error("{file}: tensor {tensor}: {message}")]
+    Shape {
+        /// The file.
+        file: PathBuf,
+        /// The tensor's name.
+        tensor: String,
+        /// What differs.
+        message: String,
+    },
+    /// The policy's joints do not map onto the robot's.
+    #[error("{file}: {message}")]
+    Joints {
+        /// The file.
+        file: PathBuf,
+        /// What differs.
+        message: String,
+    },
+    /// Inference failed.
+    #[error("{file}: inference: {message}")]
+    Inference {
+        /// The file.
+        file: PathBuf,
+        /// What failed.
+        message: String,
+    },
+    /// The policy returned a NaN or infinity.
+    #[error("{file}: output {tensor}[{index}] is not finite")]
+    NonFinite {
+        /// The file.
+        file: PathBuf,
+        /// The output's name.
+        tensor: String,
+        /// The first non-finite element.
+        index: usize,
+    },
+    /// A vendored file is missing or altered.
+    #[error("{file}: {message}")]
+    Vendored {
+        /// The file.
+        file: PathBuf,
+        /// What is wrong, with the expected hash.
+        message: String,
+    },
+}
+
+/// The G1 pose the holosoma policies are relative to (their `default_dof_angles`, from the
+/// package's `config/config_values/robot.py`), by joint name; joints not listed are 0.
+pub const HOLOSOMA_G1_DEFAULT_POSE: [(&str, f64); 14] = [
+    ("left_hip_pitch_joint", -0.312),
+    ("left_knee_joint", 0.669),
+    ("left_ankle_pitch_joint", -0.363),
+    ("right_hip_pitch_joint", -0.312),
+    ("right_knee_joint", 0.669),
+    ("right_ankle_pitch_joint", -0.363),
+    ("left_shoulder_pitch_joint", 0.2),
+    ("left_shoulder_roll_joint", 0.2),
+    ("left_elbow_joint", 0.6),
+    ("right_shoulder_pitch_joint", 0.2),
+    ("right_shoulder_roll_joint", -0.2),
+    ("right_elbow_joint", 0.6),
+    ("waist_yaw_joint", 0.0),
+    ("waist_pitch_joint", 0.0),
+];
+
+/// [`HOLOSOMA_G1_DEFAULT_POSE`] as a vector in `model`'s dof order.
+pub fn holosoma_default_pose(model: &crate::robot::RobotModel) -> Vec<f64> {
+    let mut q = vec![0.0; model.ndof()];
+    for (name, v) in HOLOSOMA_G1_DEFAULT_POSE {
+        if let Some(d) = model.dof_index(name) {
+            q[d] = v;
+        }
+    }
+    q
+}
+
+/// The effort limits (N·m) the holosoma G1 policies were trained with (the tracking file's
+/// `experiment_config` `robot.dof_effort_limit_list`, the package's MuJoCo actuators), by
+/// joint-name part. wbumi's URDF (Unitree rev 1.0) gives the ankles and the waist roll and
+/// pitch 35 N·m where these say 50.
+pub fn holosoma_g1_effort(joint: &str) -> Option<f64> {
+    let table = [
+        ("hip_pitch", 88.0),
+        ("hip_yaw", 88.0),
+        ("hip_roll", 139.0),
+        ("knee", 139.0),
+        ("ankle", 50.0),
+        ("waist_yaw", 88.0),
+        ("waist_roll", 50.0),
+        ("waist_pitch", 50.0),
+        ("wrist_pitch", 5.0),
+        ("wrist_yaw", 5.0),
+        ("shoulder", 25.0),
+        ("elbow", 25.0),
+        ("wrist_roll", 25.0),
+    ];
+    table
+        .iter()
+        .find(|(part, _)| joint.contains(part))
+        .map(|&(_, e)| e)
+}
+
+/// Policy rate of the holosoma files (Hz).
+pub const POLICY_HZ: f64 = 50.0;
+
+/// Raw actions are clipped to this magnitude before use (the package's `np.clip(.., -100, 100)`).
+pub const ACTION_CLIP: f64 = 100.0;

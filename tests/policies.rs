@@ -1,0 +1,382 @@
+//! The vendored holosoma policies: tract against onnxruntime, the checks that refuse a
+//! file, and short runs in rapier.
+
+use std::path::{Path, PathBuf};
+
+use prost::Message;
+use tract_onnx::pb::ModelProto;
+
+use wbumi::control::Tracker;
+use wbumi::policy::run::{self, RunOptions, Schedule};
+use wbumi::policy::{
+    vendored, LocoPolicyTracker, OnnxPolicy, PolicyError, TrackPolicyTracker, VelocityCommand,
+};
+use wbumi::sim::SimConfig;
+
+fn fixture() -> serde_json::Value {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/policies/onnxruntime.json");
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f32> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap() as f32)
+        .collect()
+}
+
+#[test]
+fn tract_equals_onnxruntime() {
+    let f = fixture();
+    let loco = vendored::load("loco-ppo").unwrap();
+    let dance = vendored::load("dance-ppo").unwrap();
+    let mut n = 0;
+    for case in f["cases"].as_array().unwrap() {
+        let p = match case["policy"].as_str().unwrap() {
+            "loco-ppo" => &loco,
+            "dance-ppo" => &dance,
+            other => panic!("unknown policy {other}"),
+        };
+        let inputs: Vec<Vec<f32>> = p
+            .inputs
+            .iter()
+            .map(|s| floats(&case["inputs"][&s.name]))
+            .collect();
+        let refs: Vec<&[f32]> = inputs.iter().map(|v| v.as_slice()).collect();
+        let out = p.run(&refs).unwrap();
+        for (spec, got) in p.outputs.iter().zip(&out) {
+            let want = floats(&case["outputs"][&spec.name]);
+            assert_eq!(got.len(), want.len(), "{}", spec.name);
+            for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-5 * b.abs().max(1.0),
+                    "{} {}[{i}]: tract {a}, onnxruntime {b}",
+                    case["policy"],
+                    spec.name
+                );
+            }
+            n += 1;
+        }
+    }
+    // 8 locomotion cases x 1 output, 8 tracking cases x 5 outputs
+    assert_eq!(n, 48);
+}
+
+fn g1() -> (wbumi::robot::RobotModel, wbumi::robot::ActuatorTable) {
+    wbumi::robot::load_g1().unwrap()
+}
+
+fn vendored_bytes(file: &str) -> Vec<u8> {
+    std::fs::read(vendored::holosoma_dir().join(file)).unwrap()
+}
+
+/// The locomotion file with its metadata entry `key` replaced (or removed, for `None`).
+fn with_metadata(key: &str, value: Option<&str>) -> Vec<u8> {
+    let mut proto = ModelProto::decode(&vendored_bytes("ppo_g1_29dof.onnx")[..]).unwrap();
+    proto.metadata_props.retain(|e| e.key != key);
+    if let Some(v) = value {
+        proto
+            .metadata_props
+            .push(tract_onnx::pb::StringStringEntryProto {
+                key: key.into(),
+                value: v.into(),
+            });
+    }
+    proto.encode_to_vec()
+}
+
+fn loco_dof_names() -> Vec<String> {
+    vendored::load("loco-ppo").unwrap().metadata.dof_names
+}
+
+#[test]
+fn metadata_mismatches_are_refused_naming_what_differs() {
+    let (model, _) = g1();
+    let path = Path::new("mutated.onnx");
+    // an unknown joint
+    let mut names = loco_dof_names();
+    names[3] = "left_knee_jiont".into();
+    let bytes = with_metadata("dof_names", Some(&serde_json::to_string(&names).unwrap()));
+    let p = OnnxPolicy::from_bytes(path, &bytes).unwrap();
+    let e = LocoPolicyTracker::new(p, &model)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        e.contains("mutated.onnx") && e.contains("left_knee_jiont"),
+        "{e}"
+    );
+    // a joint twice (and so one missing)
+    let mut names = loco_dof_names();
+    names[4] = names[3].clone();
+    let bytes = with_metadata("dof_names", Some(&serde_json::to_string(&names).unwrap()));
+    let p = OnnxPolicy::from_bytes(path, &bytes).unwrap();
+    let e = LocoPolicyTracker::new(p, &model)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("left_knee_joint twice"), "{e}");
+    // kp missing; kd of the wrong length; kp not a number
+    let e = OnnxPolicy::from_bytes(path, &with_metadata("kp", None)).unwrap_err();
+    assert!(
+        matches!(&e, PolicyError::Metadata { key, .. } if key == "kp"),
+        "{e}"
+    );
+    let e = OnnxPolicy::from_bytes(path, &with_metadata("kd", Some("[1.0, 2.0]"))).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("metadata kd: 2 values for 29 dof_names"),
+        "{e}"
+    );
+    let e = OnnxPolicy::from_bytes(path, &with_metadata("kp", Some("{\"a\": 1}"))).unwrap_err();
+    assert!(
+        e.to_string().contains("metadata kp: not a list of numbers"),
+        "{e}"
+    );
+    // a negative gain
+    let mut kp = vec![40.0; 29];
+    kp[7] = -1.0;
+    let e = OnnxPolicy::from_bytes(
+        path,
+        &with_metadata("kp", Some(&serde_json::to_string(&kp).unwrap())),
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("kp: [7] = -1"), "{e}");
+}
+
+#[test]
+fn a_policy_of_the_other_kind_or_shape_is_refused() {
+    let (model, _) = g1();
+    let e = LocoPolicyTracker::new(vendored::load("dance-ppo").unwrap(), &model)
+        .err()
+        .expect("refused");
+    assert!(
+        e.to_string()
+            .contains("tensor actor_obs: the file has no input"),
+        "{e}"
+    );
+    let e = TrackPolicyTracker::new(vendored::load("loco-ppo").unwrap(), &model)
+        .err()
+        .expect("refused");
+    assert!(
+        e.to_string().contains("tensor obs: the file has no input"),
+        "{e}"
+    );
+    // the observation input declared one wider than the graph's weights take: refused at
+    // load, naming the file (tract cannot type it) or at the tracker (the shape differs)
+    let mut proto = ModelProto::decode(&vendored_bytes("ppo_g1_29dof.onnx")[..]).unwrap();
+    let graph = proto.graph.as_mut().unwrap();
+    let input = graph
+        .input
+        .iter_mut()
+        .find(|i| i.name == "actor_obs")
+        .unwrap();
+    if let Some(tract_onnx::pb::type_proto::Value::TensorType(t)) =
+        input.r#type.as_mut().and_then(|t| t.value.as_mut())
+    {
+        let dim = &mut t.shape.as_mut().unwrap().dim[1];
+        dim.value = Some(tract_onnx::pb::tensor_shape_proto::dimension::Value::DimValue(101));
+    }
+    let bytes = proto.encode_to_vec();
+    let msg = match OnnxPolicy::from_bytes(Path::new("wide.onnx"), &bytes) {
+        Err(e) => e.to_string(),
+        Ok(p) => LocoPolicyTracker::new(p, &model)
+            .err()
+            .expect("refused")
+            .to_string(),
+    };
+    assert!(msg.contains("wide.onnx"), "{msg}");
+    // not ONNX at all
+    let e = OnnxPolicy::from_bytes(Path::new("junk.onnx"), b"not a model").unwrap_err();
+    assert!(
+        e.to_string().starts_with("junk.onnx: not an ONNX model"),
+        "{e}"
+    );
+}
+
+fn copy_vendored() -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("wbumi-vendored-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for f in ["manifest.toml", "ppo_g1_29dof.onnx"] {
+        std::fs::copy(vendored::holosoma_dir().join(f), dir.join(f)).unwrap();
+    }
+    dir
+}
+
+#[test]
+fn an_altered_or_missing_vendored_file_names_the_expected_hash() {
+    let dir = copy_vendored();
+    assert!(vendored::load_from(&dir, "loco-ppo").is_ok());
+    let manifest = vendored::read_manifest(&dir).unwrap();
+    let loco = manifest.file.iter().find(|f| f.name == "loco-ppo").unwrap();
+    let mut bytes = std::fs::read(dir.join("ppo_g1_29dof.onnx")).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 1;
+    std::fs::write(dir.join("ppo_g1_29dof.onnx"), &bytes).unwrap();
+    let e = vendored::load_from(&dir, "loco-ppo")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("ppo_g1_29dof.onnx") && e.contains(&format!("expected {}", loco.sha256)),
+        "{e}"
+    );
+    std::fs::remove_file(dir.join("ppo_g1_29dof.onnx")).unwrap();
+    let e = vendored::load_from(&dir, "loco-ppo")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&format!("expected sha256 {}", loco.sha256)),
+        "{e}"
+    );
+    let e = vendored::load_from(&dir, "walker").unwrap_err().to_string();
+    assert!(e.contains("no vendored policy named \"walker\""), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_tracking_action_scale_is_the_packages() {
+    // holosoma_inference 0.1.3, config/config_values/robot.py: G1_29DOF_PER_JOINT_ACTION_SCALE
+    let package = [
+        0.547546465219,
+        0.350661466378,
+        0.547546465219,
+        0.350661466378,
+        0.438577313919,
+        0.438577313919,
+        0.547546465219,
+        0.350661466378,
+        0.547546465219,
+        0.350661466378,
+        0.438577313919,
+        0.438577313919,
+        0.547546465219,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.074500870329,
+        0.074500870329,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.438577313919,
+        0.074500870329,
+        0.074500870329,
+    ];
+    let p = vendored::load("dance-ppo").unwrap();
+    assert!(p.metadata.action_scale.is_none());
+    let effort: Vec<f64> = p
+        .metadata
+        .dof_names
+        .iter()
+        .map(|j| wbumi::policy::holosoma_g1_effort(j).unwrap())
+        .collect();
+    let scale = wbumi::policy::trackers::track_action_scale(&effort, &p.metadata.kp);
+    for (i, (a, b)) in scale.iter().zip(package).enumerate() {
+        assert!((a - b).abs() < 1e-9, "joint {i}: {a} vs the package's {b}");
+    }
+}
+
+#[test]
+fn the_dance_file_embeds_its_6574_frame_clip() {
+    let (model, _) = g1();
+    let t = TrackPolicyTracker::new(vendored::load("dance-ppo").unwrap(), &model).unwrap();
+    assert_eq!(t.frames(), 6574);
+    // past the end the file holds the last frame
+    let last = t.clip_frame(6573).unwrap();
+    assert_eq!(t.clip_frame(7000).unwrap(), last);
+    assert_ne!(t.clip_frame(6572).unwrap().q, last.q);
+    // the start pose puts the torso where the clip says, at a standing height
+    let cfg = t.clip_configuration(0).unwrap();
+    let torso = model.forward_kinematics(&cfg).poses[model.link_index("torso_link").unwrap()];
+    let f0 = t.clip_frame(0).unwrap();
+    assert!((torso.translation.vector - f0.ref_pos).norm() < 1e-9);
+    assert!(torso.rotation.angle_to(&f0.ref_quat) < 1e-9);
+    assert!(
+        (0.7..0.85).contains(&cfg.base.translation.vector.z),
+        "{}",
+        cfg.base
+    );
+}
+
+#[test]
+fn the_locomotion_observation_of_a_standing_robot() {
+    // at the default pose, still and upright, at zero command: every term is zero but the
+    // gravity (0, 0, -1) and the phase, both feet at pi (sin 0, cos -1)
+    let (model, table) = g1();
+    let mut t = LocoPolicyTracker::new(vendored::load("loco-ppo").unwrap(), &model).unwrap();
+    let sim = wbumi::sim::RobotSim::new(
+        &model,
+        &table,
+        &SimConfig::policy(),
+        &run::walk_start(&model),
+    )
+    .unwrap();
+    let o = t.observe(&sim.measure());
+    assert_eq!(o.len(), 100);
+    for (i, v) in o.iter().enumerate() {
+        let want = match i {
+            35 | 36 => -1.0, // cos_phase
+            97 => -1.0,      // projected gravity z
+            _ => 0.0,
+        };
+        assert!((v - want).abs() < 1e-5, "obs[{i}] = {v}, expected {want}");
+    }
+    // a command: the phase starts at (0, pi), the command terms carry it
+    t.set_command(VelocityCommand {
+        vx: 0.5,
+        vy: -0.1,
+        yaw_rate: 0.2,
+    });
+    let o = t.observe(&sim.measure());
+    assert_eq!(&o[32..35], &[0.2, 0.5, -0.1]);
+    assert_eq!(&o[35..37], &[1.0, -1.0]);
+    assert_eq!(&o[98..100], &[0.0, (std::f64::consts::PI).sin() as f32]);
+}
+
+#[test]
+fn the_locomotion_policy_walks_3_s_at_half_a_metre_per_second_in_rapier() {
+    let (model, table) = g1();
+    let mut t = LocoPolicyTracker::new(vendored::load("loco-ppo").unwrap(), &model).unwrap();
+    let schedule = Schedule {
+        segment: vec![run::ScheduleSegment {
+            at: 0.5,
+            vx: 0.5,
+            vy: 0.0,
+            yaw_rate: 0.0,
+        }],
+    };
+    let opts = RunOptions {
+        sim: SimConfig::policy(),
+        seconds: 3.0,
+        stop_at_fall: true,
+    };
+    let s = run::walk(&model, &table, &mut t, &schedule, &opts, &mut |_| {}).unwrap();
+    assert!(!s.fell, "{s:?}");
+    assert!(s.error.is_none(), "{s:?}");
+    assert!((s.seconds - 3.0).abs() < 1e-6);
+    // 2.5 s at 0.5 m/s asks for 1.25 m; the policy starts from rest
+    assert!((0.6..1.6).contains(&s.distance_m), "{s:?}");
+    assert!(s.lateral_m.abs() < 0.25, "{s:?}");
+    assert!(t.name() == "loco-policy");
+}
+
+#[test]
+fn the_dance_plays_its_first_5_s_in_rapier() {
+    let (model, table) = g1();
+    let mut t = TrackPolicyTracker::new(vendored::load("dance-ppo").unwrap(), &model).unwrap();
+    let opts = RunOptions {
+        sim: SimConfig::policy(),
+        seconds: 5.0,
+        stop_at_fall: true,
+    };
+    let s = run::track(&model, &table, &mut t, &opts, &mut |_| {}).unwrap();
+    assert!(!s.fell, "{s:?}");
+    assert_eq!(t.time_step(), 250);
+    assert!(s.joint_error_rad < 0.15, "{s:?}");
+}
