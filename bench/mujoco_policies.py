@@ -92,6 +92,32 @@ class Robot:
         self.hi = m.actuator_ctrlrange[self.act, 1]
         self.torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso_link")
         self.feet = [g for g in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").find("foot") >= 0]
+        self.ankles = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{s}_ankle_roll_link") for s in ("left", "right")]
+        self.floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        self.weight = float(sum(m.body_mass)) * 9.81
+
+    def soles(self):
+        """Sole centres (wbumi's left_sole/right_sole: ankle roll link + (0.035, 0, -0.035)) and yaws."""
+        out = []
+        for b in self.ankles:
+            rot = self.d.xmat[b].reshape(3, 3)
+            p = self.d.xpos[b] + rot @ np.array([0.035, 0.0, -0.035])
+            out.append((p.copy(), math.atan2(rot[1, 0], rot[0, 0])))
+        return out
+
+    def sole_forces(self):
+        f = [0.0, 0.0]
+        f6 = np.zeros(6)
+        for i in range(self.d.ncon):
+            c = self.d.contact[i]
+            other = c.geom2 if c.geom1 == self.floor else c.geom1 if c.geom2 == self.floor else None
+            if other is None:
+                continue
+            body = self.m.geom_bodyid[other]
+            if body in self.ankles:
+                mujoco.mj_contactForce(self.m, self.d, i, f6)
+                f[self.ankles.index(body)] += f6[0]
+        return f
 
     def q(self):
         return self.d.qpos[self.qadr].copy()
@@ -161,7 +187,22 @@ def walk(m, models, case, dt):
     cx = cy = cyaw = 0.0
     fell, fall_t, t_pol = False, None, 0.0
     ticks = int(round(seconds * RATE))
+    slip, twist, yaw_sum, loaded = [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0, 0]
+    last_sole = [None, None]
+    turned, last_yaw = 0.0, yaw0
     for k in range(ticks):
+        soles, forces = r.soles(), r.sole_forces()
+        for s in range(2):
+            if forces[s] > 0.05 * r.weight:
+                loaded[s] += 1
+                if last_sole[s] is not None:
+                    slip[s] += float(np.linalg.norm(soles[s][0][:2] - last_sole[s][0][:2]))
+                    dy = (soles[s][1] - last_sole[s][1] + math.pi) % (2 * math.pi) - math.pi
+                    twist[s] += abs(dy)
+                    yaw_sum[s] += dy
+                last_sole[s] = soles[s]
+            else:
+                last_sole[s] = None
         t = k / RATE
         on = 1.0 <= t + 1e-9 < max(seconds - 2.0, 1.0)
         vx, vy, wz = (case["vx"], case["vy"], case["yaw_rate"]) if on else (0.0, 0.0, 0.0)
@@ -188,12 +229,15 @@ def walk(m, models, case, dt):
         cx += (vx * c - vy * s) / RATE
         cy += (vx * s + vy * c) / RATE
         cyaw += wz / RATE
+        yaw = yaw_of(r.d.qpos[3:7])
+        turned += (yaw - last_yaw + math.pi) % (2 * math.pi) - math.pi
+        last_yaw = yaw
         if not fell and r.fallen():
             fell, fall_t = True, r.d.time
             break
     rot0 = rz(yaw0)
     d = rot0.T @ (r.d.qpos[0:3] - p0)
-    dyaw = (yaw_of(r.d.qpos[3:7]) - yaw0 + math.pi) % (2 * math.pi) - math.pi
+    dyaw = turned
     norm = math.hypot(cx, cy)
     if norm > 1e-6:
         ux, uy = cx / norm, cy / norm
@@ -203,7 +247,9 @@ def walk(m, models, case, dt):
     return {
         "case": case, "seconds": r.d.time, "fell": fell, "fall_time_s": fall_t,
         "dx_m": d[0], "dy_m": d[1], "dyaw_rad": dyaw, "distance_m": dist, "lateral_m": lat,
-        "heading_error_rad": (dyaw - cyaw + math.pi) % (2 * math.pi) - math.pi,
+        "heading_error_rad": dyaw - cyaw,
+        "stance_slip_m": slip, "stance_twist_rad": twist, "stance_yaw_rad": yaw_sum,
+        "stance_share": [loaded[0] / ticks, loaded[1] / ticks],
         "policy_us_per_tick": 1e6 * t_pol / max(1, k + 1),
     }
 

@@ -30,6 +30,10 @@ pub struct PolicyPhysics {
     /// Override the Coulomb friction of robot and ground.
     #[arg(long)]
     friction: Option<f64>,
+    /// Give the joints the effort limits the policies were trained with (ankles and waist
+    /// roll/pitch 50 N·m where wbumi's URDF says 35).
+    #[arg(long)]
+    training_efforts: bool,
 }
 
 impl PolicyPhysics {
@@ -193,6 +197,14 @@ fn fell_line(fell: bool, at: Option<f64>, error: &Option<String>) -> String {
 /// `wbumi policy ...`.
 pub fn policy(cmd: PolicyCmd) -> Result<()> {
     let (model, table) = load_g1()?;
+    let physics = match &cmd {
+        PolicyCmd::Walk { physics, .. } | PolicyCmd::Track { physics, .. } => physics,
+    };
+    let model = if physics.training_efforts {
+        wbumi::policy::with_training_efforts(&model)
+    } else {
+        model
+    };
     match cmd {
         PolicyCmd::Walk {
             policy,
@@ -242,6 +254,17 @@ pub fn policy(cmd: PolicyCmd) -> Result<()> {
             println!(
                 "  along the command {:.3} m, across {:+.3} m, heading error {:+.3} rad",
                 s.distance_m, s.lateral_m, s.heading_error_rad
+            );
+            println!(
+                "  soles under load (left, right): {:.0} / {:.0} % of ticks, slid {:.3} / {:.3} m, turned {:.3} / {:.3} rad (signed {:+.3} / {:+.3})",
+                100.0 * s.stance_share[0],
+                100.0 * s.stance_share[1],
+                s.stance_slip_m[0],
+                s.stance_slip_m[1],
+                s.stance_twist_rad[0],
+                s.stance_twist_rad[1],
+                s.stance_yaw_rad[0],
+                s.stance_yaw_rad[1]
             );
             println!("  {}", fell_line(s.fell, s.fall_time_s, &s.error));
             println!(
@@ -309,6 +332,11 @@ pub struct BenchPoliciesArgs {
 /// `wbumi bench-policies`.
 pub fn bench_policies(args: BenchPoliciesArgs) -> Result<()> {
     let (model, table) = load_g1()?;
+    let model = if args.physics.training_efforts {
+        wbumi::policy::with_training_efforts(&model)
+    } else {
+        model
+    };
     let sim = args.physics.config()?;
     let cases = bench::standard_cases(args.dance_seconds);
     let mujoco = match &args.mujoco {

@@ -72,6 +72,10 @@ pub struct Figures {
     pub dyaw_rad: Option<f64>,
     /// Walk: yaw change minus the commanded (rad).
     pub heading_error_rad: Option<f64>,
+    /// Walk: per sole, the horizontal slide under load (m).
+    pub stance_slip_m: Option<[f64; 2]>,
+    /// Walk: per sole, the summed |turn| about the vertical under load (rad).
+    pub stance_twist_rad: Option<[f64; 2]>,
     /// Track: mean absolute joint error to the clip (rad).
     pub joint_error_rad: Option<f64>,
     /// Policy cost (µs per tick).
@@ -123,6 +127,8 @@ pub fn run_rapier(
                 lateral_m: Some(s.lateral_m),
                 dyaw_rad: Some(s.dyaw_rad),
                 heading_error_rad: Some(s.heading_error_rad),
+                stance_slip_m: Some(s.stance_slip_m),
+                stance_twist_rad: Some(s.stance_twist_rad),
                 joint_error_rad: None,
                 policy_us_per_tick: s.policy_us_per_tick,
                 physics_us_per_step: Some(s.physics_us_per_step),
@@ -233,8 +239,8 @@ pub fn markdown(rows: &[Row], sim: &SimConfig, mujoco_version: Option<&str>) -> 
         sim.substeps,
         mujoco_version.map_or(String::new(), |v| format!("; MuJoCo {v} (dt 0.005 s)"))
     );
-    s.push_str("| case | rapier | MuJoCo | distance (m) rapier / MuJoCo | lateral (m) | heading err (rad) | joint err (rad) |\n");
-    s.push_str("| --- | --- | --- | --- | --- | --- | --- |\n");
+    s.push_str("| case | rapier | MuJoCo | distance (m) rapier / MuJoCo | lateral (m) | turned (rad) | heading err (rad) | joint err (rad) |\n");
+    s.push_str("| --- | --- | --- | --- | --- | --- | --- | --- |\n");
     for r in rows {
         let m = r.mujoco.as_ref();
         let pair = |a: Option<f64>, b: Option<Option<f64>>, d: usize| match b {
@@ -242,18 +248,33 @@ pub fn markdown(rows: &[Row], sim: &SimConfig, mujoco_version: Option<&str>) -> 
             None => opt(a, d),
         };
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
             case_label(&r.case),
             fell_text(&r.rapier),
             m.map_or("–".into(), fell_text),
             pair(r.rapier.distance_m, m.map(|f| f.distance_m), 2),
             pair(r.rapier.lateral_m, m.map(|f| f.lateral_m), 2),
+            pair(r.rapier.dyaw_rad, m.map(|f| f.dyaw_rad), 2),
             pair(
                 r.rapier.heading_error_rad,
                 m.map(|f| f.heading_error_rad),
                 3
             ),
             pair(r.rapier.joint_error_rad, m.map(|f| f.joint_error_rad), 4),
+        ));
+    }
+    s.push_str("\nsoles under load (> 5 % of the weight), left + right: slide (m) and turn about the vertical (rad)\n\n");
+    s.push_str("| case | slide rapier / MuJoCo | turn rapier / MuJoCo |\n| --- | --- | --- |\n");
+    let sum = |v: Option<[f64; 2]>| v.map(|[a, b]| a + b);
+    for r in rows.iter().filter(|r| r.rapier.stance_slip_m.is_some()) {
+        let m = r.mujoco.as_ref();
+        s.push_str(&format!(
+            "| {} | {} / {} | {} / {} |\n",
+            case_label(&r.case),
+            opt(sum(r.rapier.stance_slip_m), 3),
+            opt(m.and_then(|f| sum(f.stance_slip_m)), 3),
+            opt(sum(r.rapier.stance_twist_rad), 2),
+            opt(m.and_then(|f| sum(f.stance_twist_rad)), 2),
         ));
     }
     s

@@ -155,6 +155,18 @@ pub fn holosoma_g1_effort(joint: &str) -> Option<f64> {
         .map(|&(_, e)| e)
 }
 
+/// `model` with the effort limit of every joint that [`holosoma_g1_effort`] names set to the
+/// training's (the others keep theirs): the robot the policies were trained on.
+pub fn with_training_efforts(model: &crate::robot::RobotModel) -> crate::robot::RobotModel {
+    let mut m = model.clone();
+    for &j in &model.dof_joints {
+        if let Some(e) = holosoma_g1_effort(&m.joints[j].name) {
+            m.joints[j].limits.effort = e;
+        }
+    }
+    m
+}
+
 /// Policy rate of the holosoma files (Hz).
 pub const POLICY_HZ: f64 = 50.0;
 

@@ -155,7 +155,7 @@ pub struct WalkSummary {
     pub dx_m: f64,
     /// Pelvis displacement to the left (m).
     pub dy_m: f64,
-    /// Yaw change (rad).
+    /// Yaw change (rad), unwrapped.
     pub dyaw_rad: f64,
     /// The displacement the command asks for, integrated in the commanded heading (m).
     pub commanded_dx_m: f64,
@@ -169,12 +169,73 @@ pub struct WalkSummary {
     pub lateral_m: f64,
     /// Yaw change minus the commanded one (rad).
     pub heading_error_rad: f64,
+    /// Per sole (left, right): how far it slid horizontally while it carried more than 5 %
+    /// of the robot's weight (m), summed over control ticks.
+    pub stance_slip_m: [f64; 2],
+    /// Per sole: how far it turned about the vertical while carrying weight (rad, summed |dyaw|).
+    pub stance_twist_rad: [f64; 2],
+    /// Per sole: its summed signed yaw turn while carrying weight (rad; negative: clockwise).
+    pub stance_yaw_rad: [f64; 2],
+    /// Per sole: the share of control ticks it carried weight.
+    pub stance_share: [f64; 2],
     /// Mean policy cost (observation + inference), µs per control tick.
     pub policy_us_per_tick: f64,
     /// Mean physics cost, µs per physics step.
     pub physics_us_per_step: f64,
     /// Wall time per simulated second, policy and physics (ms).
     pub ms_per_sim_s: f64,
+}
+
+/// Foot slip under load: per sole, the horizontal slide and the turn about the vertical
+/// between control ticks while the sole carries more than [`StanceSlip::LOAD_SHARE`] of the
+/// weight at both ends of the tick (what foot force sensors and a foot pose give).
+#[derive(Debug, Clone, Default)]
+pub struct StanceSlip {
+    last: [Option<Isometry3<f64>>; 2],
+    /// Summed horizontal slide per sole (m).
+    pub slip_m: [f64; 2],
+    /// Summed |yaw turn| per sole (rad).
+    pub twist_rad: [f64; 2],
+    /// Summed signed yaw turn per sole (rad).
+    pub yaw_rad: [f64; 2],
+    /// Ticks with the sole loaded.
+    pub loaded_ticks: [u64; 2],
+    /// Ticks seen.
+    pub ticks: u64,
+}
+
+impl StanceSlip {
+    /// A sole carrying more than this share of the weight is in stance.
+    pub const LOAD_SHARE: f64 = 0.05;
+
+    /// Adds one tick: the soles' poses and normal forces, the robot's weight (N).
+    pub fn add(&mut self, soles: [Isometry3<f64>; 2], force_n: [f64; 2], weight_n: f64) {
+        self.ticks += 1;
+        for s in 0..2 {
+            let loaded = force_n[s] > Self::LOAD_SHARE * weight_n;
+            if loaded {
+                self.loaded_ticks[s] += 1;
+                if let Some(prev) = self.last[s] {
+                    let d = soles[s].translation.vector - prev.translation.vector;
+                    self.slip_m[s] += d.xy().norm();
+                    let dyaw = wrap_angle(yaw_of(&soles[s].rotation) - yaw_of(&prev.rotation));
+                    self.twist_rad[s] += dyaw.abs();
+                    self.yaw_rad[s] += dyaw;
+                }
+                self.last[s] = Some(soles[s]);
+            } else {
+                self.last[s] = None;
+            }
+        }
+    }
+
+    fn share(&self) -> [f64; 2] {
+        let t = self.ticks.max(1) as f64;
+        [
+            self.loaded_ticks[0] as f64 / t,
+            self.loaded_ticks[1] as f64 / t,
+        ]
+    }
 }
 
 /// What a tracking run measured.
@@ -324,12 +385,28 @@ pub fn walk(
     // the commanded path, integrated in the commanded heading
     let (mut cx, mut cy, mut cyaw) = (0.0f64, 0.0f64, 0.0f64);
     let dt_tick = 1.0 / POLICY_HZ;
+    let soles = [
+        model.link_index(crate::robot::g1_frames::LEFT_SOLE),
+        model.link_index(crate::robot::g1_frames::RIGHT_SOLE),
+    ];
+    let weight = model.total_mass() * opts.sim.gravity;
+    let mut slip = StanceSlip::default();
+    // the yaw change, unwrapped tick by tick
+    let (mut turned, mut last_yaw) = (0.0f64, yaw0);
     let wall = Instant::now();
     for k in 0..ticks {
         let t = k as f64 * dt_tick;
         let c = schedule.at(t);
         tracker.set_command(c);
         let measured = sim.measure();
+        if let [Some(l), Some(r)] = soles {
+            let f = &measured.feet;
+            slip.add(
+                [sim.link_pose(l), sim.link_pose(r)],
+                [f[0].normal_force_n, f[1].normal_force_n],
+                weight,
+            );
+        }
         let reference = Reference {
             config: Configuration {
                 base: measured.config.base,
@@ -350,6 +427,9 @@ pub fn walk(
         cy += (c.vx * s + c.vy * co) * dt_tick;
         cyaw += c.yaw_rate * dt_tick;
         let base = sim.measure().config.base;
+        let yaw = yaw_of(&base.rotation);
+        turned += wrap_angle(yaw - last_yaw);
+        last_yaw = yaw;
         if error.is_some() || (!fell && fallen(&base)) {
             fell = true;
             fall_time.get_or_insert(sim.time());
@@ -362,7 +442,7 @@ pub fn walk(
     let end = sim.measure().config.base;
     let d =
         start_pose.rotation.inverse() * (end.translation.vector - start_pose.translation.vector);
-    let dyaw = wrap_angle(yaw_of(&end.rotation) - yaw0);
+    let dyaw = turned;
     let dir = Vector3::new(cx, cy, 0.0);
     let (distance, lateral) = if dir.norm() > 1e-6 {
         let u = dir / dir.norm();
@@ -386,7 +466,11 @@ pub fn walk(
         commanded_dyaw_rad: cyaw,
         distance_m: distance,
         lateral_m: lateral,
-        heading_error_rad: wrap_angle(dyaw - cyaw),
+        heading_error_rad: dyaw - cyaw,
+        stance_slip_m: slip.slip_m,
+        stance_twist_rad: slip.twist_rad,
+        stance_yaw_rad: slip.yaw_rad,
+        stance_share: slip.share(),
         policy_us_per_tick: clock.policy_us(),
         physics_us_per_step: clock.physics_us(),
         ms_per_sim_s: if sim.time() > 0.0 {
@@ -493,4 +577,85 @@ pub fn track(
             0.0
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedule_holds_each_segment_from_its_time() {
+        let s = Schedule::walk(
+            VelocityCommand {
+                vx: 0.5,
+                vy: 0.1,
+                yaw_rate: 0.2,
+            },
+            15.0,
+        );
+        assert_eq!(s.at(0.99), VelocityCommand::default());
+        assert_eq!(s.at(1.0).vx, 0.5);
+        assert_eq!(s.at(12.99).yaw_rate, 0.2);
+        assert_eq!(s.at(13.0), VelocityCommand::default());
+    }
+
+    #[test]
+    fn schedule_files_name_the_bad_segment() {
+        let dir = std::env::temp_dir().join(format!("wbumi-schedule-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, text: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let ok = write(
+            "ok.toml",
+            "[[segment]]\nat = 1.0\nvx = 0.5\n[[segment]]\nat = 3.0\n",
+        );
+        let s = Schedule::from_file(&ok).unwrap();
+        assert_eq!(s.at(2.0).vx, 0.5);
+        assert_eq!(s.at(3.5).vx, 0.0);
+        let back = write(
+            "back.toml",
+            "[[segment]]\nat = 2.0\n[[segment]]\nat = 1.0\n",
+        );
+        let e = Schedule::from_file(&back).unwrap_err().to_string();
+        assert!(
+            e.contains("back.toml") && e.contains("segment[1].at"),
+            "{e}"
+        );
+        let typo = write("typo.toml", "[[segment]]\nat = 1.0\nvz = 0.5\n");
+        let e = Schedule::from_file(&typo).unwrap_err().to_string();
+        assert!(e.contains("typo.toml") && e.contains("vz"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn stance_slip_counts_only_loaded_soles() {
+        let at = |x: f64, yaw: f64| {
+            Isometry3::from_parts(
+                nalgebra::Translation3::new(x, 0.0, 0.0),
+                nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+            )
+        };
+        let mut s = StanceSlip::default();
+        // left loaded and sliding 1 cm and turning 0.01 rad a tick; right in the air moving fast
+        for k in 0..11 {
+            let k = k as f64;
+            s.add(
+                [at(0.01 * k, -0.01 * k), at(0.1 * k, 0.0)],
+                [200.0, 0.0],
+                300.0,
+            );
+        }
+        assert!((s.slip_m[0] - 0.1).abs() < 1e-12);
+        assert!((s.twist_rad[0] - 0.1).abs() < 1e-12);
+        assert!((s.yaw_rad[0] + 0.1).abs() < 1e-12);
+        assert_eq!(s.slip_m[1], 0.0);
+        // a sole that touches down starts counting from where it landed
+        s.add([at(0.1, -0.1), at(5.0, 0.0)], [200.0, 100.0], 300.0);
+        s.add([at(0.1, -0.1), at(5.02, 0.0)], [200.0, 100.0], 300.0);
+        assert!((s.slip_m[1] - 0.02).abs() < 1e-12);
+        assert_eq!(s.share(), [1.0, 2.0 / 13.0]);
+    }
 }

@@ -110,13 +110,14 @@ impl SimConfig {
     }
 
     /// The learned trackers' preset: 200 Hz physics (the holosoma policies' training rate)
-    /// with one substep of 5 ms, which their soft PD gains hold.
+    /// with two substeps of 2.5 ms, the cheapest setting measured to walk the holosoma
+    /// locomotion policy within 10 % of MuJoCo's distance and 0.3 m of its lateral drift on
+    /// every bench command (`wbumi bench-policies`; one substep drifts up to 1.2 m: the
+    /// stance soles slide and twist 4 to 6 times as much as in MuJoCo).
     pub fn policy() -> Self {
         Self {
             name: "policy".into(),
-            dt: 0.005,
-            substeps: 1,
-            ..Self::accurate()
+            ..Self::fast()
         }
     }
 
