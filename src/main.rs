@@ -50,8 +50,9 @@ struct PhysicsArgs {
     /// external wrench no real robot has; its force is reported). For kinematic plausibility only.
     #[arg(long)]
     root_assist: bool,
-    /// Tracker: pd (joint PD + feed-forward), balance (IK stabilizer with DCM feedback) or
-    /// tsid (the same stabilizer realized by task-space inverse dynamics; experimental).
+    /// Tracker: pd (joint PD + feed-forward), balance (IK stabilizer with DCM feedback), tsid
+    /// (the same stabilizer realized by task-space inverse dynamics; experimental) or
+    /// loco-policy (holosoma's locomotion policy commanded from the reference, arms by PD).
     #[arg(long, value_enum, default_value = "pd")]
     tracker: TrackerKind,
     /// Print one JSON object instead of a summary.

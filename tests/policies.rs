@@ -380,3 +380,81 @@ fn the_dance_plays_its_first_5_s_in_rapier() {
     assert_eq!(t.time_step(), 250);
     assert!(s.joint_error_rad < 0.15, "{s:?}");
 }
+
+#[test]
+fn loco_policy_follows_the_reference_pelvis_in_its_own_heading_frame() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    use wbumi::policy::follow::{FollowGains, LocoFollowTracker};
+    let (model, _) = g1();
+    let gains = FollowGains::default();
+    let mut t =
+        LocoFollowTracker::new(vendored::load("loco-ppo").unwrap(), &model, gains.clone()).unwrap();
+    let pose = |x: f64, y: f64, yaw: f64| {
+        Isometry3::from_parts(
+            Translation3::new(x, y, 0.78),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+        )
+    };
+    // on the reference and never shown the future: stand (zero command)
+    let c = t.velocity_command(&pose(1.0, 2.0, 0.3), &pose(1.0, 2.0, 0.3));
+    assert_eq!(c, VelocityCommand::default());
+    // the reference 0.3 m to the robot's left while the robot faces +y: the world error
+    // (-0.3, 0) is to its left, a positive vy of k_position x 0.3
+    let c = t.velocity_command(
+        &pose(0.7, 0.0, std::f64::consts::FRAC_PI_2),
+        &pose(1.0, 0.0, std::f64::consts::FRAC_PI_2),
+    );
+    assert!(
+        c.vx.abs() < 1e-9 && (c.vy - gains.k_position * 0.3).abs() < 1e-9,
+        "{c:?}"
+    );
+    // a reference walking +x at 0.5 m/s: the feed-forward from the look-ahead
+    let walking = |s: f64| wbumi::control::Reference {
+        config: wbumi::robot::Configuration {
+            base: pose(0.5 * s, 0.0, 0.0),
+            q: vec![0.0; 29],
+        },
+        qd: vec![0.0; 29],
+    };
+    t.look_ahead(1.0, &walking);
+    let c = t.velocity_command(&pose(0.5, 0.0, 0.0), &pose(0.5, 0.0, 0.0));
+    assert!(
+        (c.vx - 0.5).abs() < 1e-9 && c.vy.abs() < 1e-9 && c.yaw_rate.abs() < 1e-9,
+        "{c:?}"
+    );
+    // far behind: clamped at the file's range (+-1 m/s)
+    let c = t.velocity_command(&pose(5.0, 0.0, 0.0), &pose(0.0, 0.0, 0.0));
+    assert_eq!(c.vx, 1.0);
+}
+
+#[test]
+fn joints_another_controller_drives_are_observed_at_the_policys_targets() {
+    let (model, table) = g1();
+    let mut t = LocoPolicyTracker::new(vendored::load("loco-ppo").unwrap(), &model).unwrap();
+    let left_elbow = model.dof_index("left_elbow_joint").unwrap();
+    t.observe_as_commanded(&[left_elbow]);
+    let start = run::walk_start(&model);
+    let sim = wbumi::sim::RobotSim::new(&model, &table, &SimConfig::policy(), &start).unwrap();
+    let m = sim.measure();
+    let r = wbumi::control::Reference {
+        config: m.config.clone(),
+        qd: m.qd.clone(),
+    };
+    let _ = t.command(&r, &m);
+    let o = t.observe(&m);
+    // dof_pos block starts at 37 (policy order = model order for the G1): the elbow shows
+    // 0.25 x its last action, not its measured offset from the default pose; its velocity 0
+    let shown = o[37 + left_elbow] as f64;
+    let action = o[left_elbow] as f64; // the actions term (first block) is the last raw action
+                                       // (measured, the elbow sits at the default pose: 0; the policy's target is not)
+    assert!(action.abs() > 1e-3, "{action}");
+    assert!(
+        (shown - 0.25 * action).abs() < 1e-5,
+        "shown {shown}, action {action}"
+    );
+    assert_eq!(o[66 + left_elbow], 0.0);
+    // the other joints are measured: the right elbow is at its measured offset
+    let right_elbow = model.dof_index("right_elbow_joint").unwrap();
+    let measured = (m.config.q[right_elbow] - 0.6) as f32;
+    assert!((o[37 + right_elbow] - measured).abs() < 1e-6);
+}

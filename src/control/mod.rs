@@ -90,6 +90,21 @@ pub enum TrackerKind {
     /// The balancing tracker's stabilizer realized by task-space inverse dynamics
     /// ([`BalanceTracker::new_tsid`], [`tsid`]).
     Tsid,
+    /// The vendored holosoma locomotion policy under a velocity command taken from the
+    /// reference, arms from the reference by PD ([`crate::policy::follow`]).
+    #[serde(rename = "loco-policy")]
+    LocoPolicy,
+}
+
+/// Why a tracker could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum TrackerError {
+    /// The balancing trackers' IK.
+    #[error(transparent)]
+    Ik(#[from] crate::generator::ik::IkError),
+    /// A learned tracker's policy file.
+    #[error(transparent)]
+    Policy(#[from] crate::policy::PolicyError),
 }
 
 impl TrackerKind {
@@ -108,7 +123,7 @@ pub fn make_tracker(
     table: &crate::robot::ActuatorTable,
     gravity_ff: GravityFeedForward,
     control_dt: f64,
-) -> Result<Box<dyn Tracker>, crate::generator::ik::IkError> {
+) -> Result<Box<dyn Tracker>, TrackerError> {
     make_tracker_with_gains(
         kind,
         model,
@@ -127,7 +142,7 @@ pub fn make_tracker_with_gains(
     gravity_ff: GravityFeedForward,
     control_dt: f64,
     balance_gains: &BalanceGains,
-) -> Result<Box<dyn Tracker>, crate::generator::ik::IkError> {
+) -> Result<Box<dyn Tracker>, TrackerError> {
     Ok(match kind {
         TrackerKind::Pd => Box::new(PdTracker::new(model, table, gravity_ff)),
         TrackerKind::Balance | TrackerKind::Tsid => {
@@ -139,5 +154,10 @@ pub fn make_tracker_with_gains(
             tracker.gains = balance_gains.clone();
             Box::new(tracker)
         }
+        TrackerKind::LocoPolicy => Box::new(crate::policy::follow::LocoFollowTracker::new(
+            crate::policy::vendored::load("loco-ppo")?,
+            model,
+            crate::policy::follow::FollowGains::default(),
+        )?),
     })
 }

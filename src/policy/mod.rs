@@ -13,6 +13,7 @@
 //! [`Tracker`]: crate::control::Tracker
 
 pub mod bench;
+pub mod follow;
 pub mod obs;
 pub mod onnx;
 pub mod run;

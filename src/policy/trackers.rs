@@ -139,6 +139,9 @@ pub struct LocoPolicyTracker {
     phase: GaitPhase,
     last_obs: Vec<f32>,
     error: Option<PolicyError>,
+    /// Policy-order joints observed at the policy's own targets (see
+    /// [`LocoPolicyTracker::observe_as_commanded`]).
+    observed_as_commanded: Vec<usize>,
 }
 
 /// Action scale of the locomotion policies (the package's locomotion task config).
@@ -166,7 +169,23 @@ impl LocoPolicyTracker {
             phase: GaitPhase::new(POLICY_HZ, 1.0),
             last_obs: Vec::new(),
             error: None,
+            observed_as_commanded: Vec::new(),
         })
+    }
+
+    /// Shows the policy the model dofs `dofs` at the targets it commanded, at rest, instead
+    /// of as measured: for joints another controller drives (arms following a reference),
+    /// whose measured positions the policy never saw in training.
+    pub fn observe_as_commanded(&mut self, dofs: &[usize]) {
+        self.observed_as_commanded = self
+            .core
+            .map
+            .model_dof
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| dofs.contains(d))
+            .map(|(i, _)| i)
+            .collect();
     }
 
     /// Sets the command used from the next tick on.
@@ -201,7 +220,12 @@ impl LocoPolicyTracker {
         self.phase.update([c.vx, c.vy], c.yaw_rate);
         let (gyro, gravity) =
             obs::imu_terms(&measured.config.base.rotation, &measured.base_ang_vel);
-        let (pos, vel) = self.core.joint_terms(measured);
+        let (mut pos, mut vel) = self.core.joint_terms(measured);
+        // joints another controller drives: the policy is shown its own targets, at rest
+        for &i in &self.observed_as_commanded {
+            pos[i] = self.core.scale[i] * self.core.last_action[i];
+            vel[i] = 0.0;
+        }
         obs::loco_observation(&LocoInputs {
             last_action: &self.core.last_action,
             gyro,
