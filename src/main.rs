@@ -72,20 +72,7 @@ impl PhysicsArgs {
     }
 
     fn config(&self) -> Result<SimConfig> {
-        let mut c = SimConfig::preset(&self.physics).with_context(|| {
-            format!(
-                "--physics: unknown preset \"{}\" (accurate, fast, reference)",
-                self.physics
-            )
-        })?;
-        if let Some(dt) = self.dt {
-            c.dt = dt;
-            c.name = format!("{}-dt{dt}", c.name);
-        }
-        if let Some(s) = self.substeps {
-            c.substeps = s;
-            c.name = format!("{}-sub{s}", c.name);
-        }
+        let mut c = SimConfig::preset_with(&self.physics, self.dt, self.substeps)?;
         c.self_collision = self.self_collision;
         Ok(c)
     }

@@ -38,20 +38,7 @@ pub struct PolicyPhysics {
 
 impl PolicyPhysics {
     fn config(&self) -> Result<SimConfig> {
-        let mut c = SimConfig::preset(&self.physics).with_context(|| {
-            format!(
-                "--physics: unknown preset \"{}\" (policy, accurate, fast, reference)",
-                self.physics
-            )
-        })?;
-        if let Some(dt) = self.dt {
-            c.dt = dt;
-            c.name = format!("{}-dt{dt}", c.name);
-        }
-        if let Some(s) = self.substeps {
-            c.substeps = s;
-            c.name = format!("{}-sub{s}", c.name);
-        }
+        let mut c = SimConfig::preset_with(&self.physics, self.dt, self.substeps)?;
         if let Some(n) = self.pgs_iterations {
             c.pgs_iterations = n;
             c.name = format!("{}-pgs{n}", c.name);

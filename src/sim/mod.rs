@@ -132,6 +132,28 @@ impl SimConfig {
         }
     }
 
+    /// The preset `name` with its step and substeps overridden where given (the name then
+    /// says so: `fast-dt0.004-sub3`); an unknown preset is an error listing the known ones.
+    pub fn preset_with(
+        name: &str,
+        dt: Option<f64>,
+        substeps: Option<usize>,
+    ) -> Result<Self, SimError> {
+        let mut c = Self::preset(name).ok_or_else(|| SimError::Config {
+            field: "physics",
+            message: format!("unknown preset \"{name}\" (accurate, fast, reference, policy)"),
+        })?;
+        if let Some(dt) = dt {
+            c.dt = dt;
+            c.name = format!("{}-dt{dt}", c.name);
+        }
+        if let Some(s) = substeps {
+            c.substeps = s;
+            c.name = format!("{}-sub{s}", c.name);
+        }
+        Ok(c)
+    }
+
     /// All presets, for benchmarks.
     pub fn presets() -> Vec<Self> {
         vec![Self::accurate(), Self::fast(), Self::reference()]
