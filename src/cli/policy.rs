@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 
 use wbumi::log::McapRecorder;
 use wbumi::policy::bench::{self, Row};
@@ -133,7 +133,7 @@ fn with_recording<T>(
     };
     #[cfg(not(feature = "rerun"))]
     if rec.rerun.is_some() {
-        bail!("--rerun: this wbumi was built without the `rerun` feature (cargo build --release --features rerun); --mcap recordings open in Rerun too");
+        anyhow::bail!("--rerun: this wbumi was built without the `rerun` feature (cargo build --release --features rerun); --mcap recordings open in Rerun too");
     }
     #[allow(unused_mut)]
     let mut rrd_error: Option<wbumi::log::LogError> = None;
