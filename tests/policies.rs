@@ -458,3 +458,68 @@ fn joints_another_controller_drives_are_observed_at_the_policys_targets() {
     let measured = (m.config.q[right_elbow] - 0.6) as f32;
     assert!((o[37 + right_elbow] - measured).abs() < 1e-6);
 }
+
+#[test]
+fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
+    let (model, table) = g1();
+    let mut t = make_tracker(
+        TrackerKind::Hybrid,
+        &model,
+        &table,
+        GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    let start = run::walk_start(&model);
+    let sim = wbumi::sim::RobotSim::new(&model, &table, &SimConfig::policy(), &start).unwrap();
+    let measured = sim.measure();
+    // a reference that stands until 1 s, then walks +x at 0.5 m/s
+    let at = |s: f64| {
+        let x = 0.5 * (s - 1.0).max(0.0);
+        let mut config = start.clone();
+        config.base = Isometry3::from_parts(
+            Translation3::new(x, 0.0, start.base.translation.z),
+            UnitQuaternion::identity(),
+        );
+        wbumi::control::Reference {
+            config,
+            qd: vec![0.0; model.ndof()],
+        }
+    };
+    let mut last: Option<Vec<f64>> = None;
+    let mut largest_step = 0.0f64;
+    let mut stand_q = None;
+    let mut walk_q = None;
+    for k in 0..150 {
+        let now = k as f64 * 0.02;
+        t.look_ahead(now, &at);
+        let c = t.command(&at(now), &measured);
+        if k == 5 {
+            stand_q = Some(c.q.clone());
+        }
+        if k == 149 {
+            walk_q = Some(c.q.clone());
+        }
+        if let Some(prev) = &last {
+            for (a, b) in c.q.iter().zip(prev) {
+                largest_step = largest_step.max((a - b).abs());
+            }
+        }
+        last = Some(c.q);
+    }
+    let (s, w) = (stand_q.unwrap(), walk_q.unwrap());
+    let gap = s
+        .iter()
+        .zip(&w)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    // the two trackers' targets differ by far more than any one tick's change: a blend
+    // (0.4 s, 20 ticks), not a jump; the policy's own tick-to-tick change is bounded too
+    assert!(gap > 0.1, "the trackers' targets should differ: {gap}");
+    assert!(
+        largest_step < 0.5 * gap,
+        "a tick moved a target by {largest_step} rad of a {gap} rad gap"
+    );
+}

@@ -94,6 +94,9 @@ pub enum TrackerKind {
     /// reference, arms from the reference by PD ([`crate::policy::follow`]).
     #[serde(rename = "loco-policy")]
     LocoPolicy,
+    /// `loco-policy` while the reference walks, `balance` while it stands, blended over a
+    /// switch ([`crate::policy::hybrid`]).
+    Hybrid,
 }
 
 /// Why a tracker could not be built.
@@ -108,10 +111,10 @@ pub enum TrackerError {
 }
 
 impl TrackerKind {
-    /// Whether the tracker takes [`BalanceGains`]: the balancing tracker and its TSID
-    /// realization.
+    /// Whether the tracker takes [`BalanceGains`]: the balancing tracker, its TSID
+    /// realization and the hybrid (whose stance tracker it is).
     pub fn uses_balance_gains(self) -> bool {
-        matches!(self, Self::Balance | Self::Tsid)
+        matches!(self, Self::Balance | Self::Tsid | Self::Hybrid)
     }
 }
 
@@ -159,5 +162,19 @@ pub fn make_tracker_with_gains(
             model,
             crate::policy::follow::FollowGains::default(),
         )?),
+        TrackerKind::Hybrid => Box::new(crate::policy::hybrid::HybridTracker::new(
+            crate::policy::follow::LocoFollowTracker::new(
+                crate::policy::vendored::load("loco-ppo")?,
+                model,
+                crate::policy::follow::FollowGains::default(),
+            )?,
+            {
+                let mut b = BalanceTracker::new(model, table, control_dt)?;
+                b.gains = balance_gains.clone();
+                Box::new(b)
+            },
+            crate::policy::hybrid::HybridGains::default(),
+            control_dt,
+        )),
     })
 }

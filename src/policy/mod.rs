@@ -14,6 +14,7 @@
 
 pub mod bench;
 pub mod follow;
+pub mod hybrid;
 pub mod obs;
 pub mod onnx;
 pub mod run;

@@ -1,0 +1,174 @@
+//! The hybrid tracker (`--tracker hybrid`): the locomotion policy ([`LocoFollowTracker`])
+//! while the reference walks, a stance tracker (`balance` as `make_tracker` builds it) while
+//! it stands and manipulates, with the commands blended over a switch.
+//!
+//! The reference walks while its pelvis, over the look-ahead horizon, moves faster than
+//! [`HybridGains::walk_speed`] or turns faster than [`HybridGains::walk_yaw_rate`]; a switch
+//! happens once the other mode has been asked for [`HybridGains::hold_s`] in a row, and the
+//! commanded targets, gains and feed-forward move from one tracker's to the other's over
+//! [`HybridGains::blend_s`] (no jump in a commanded joint). Both trackers run every tick, so
+//! each is ready when it takes over.
+
+use nalgebra::Isometry3;
+
+use super::follow::LocoFollowTracker;
+use super::obs::yaw_of;
+use crate::control::{JointCommand, MeasuredState, Reference, Tracker};
+
+/// When the hybrid tracker switches and how it blends.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HybridGains {
+    /// Look-ahead horizon for the walking test (s).
+    pub horizon_s: f64,
+    /// Planar pelvis speed above which the reference walks (m/s).
+    pub walk_speed: f64,
+    /// Pelvis yaw rate above which the reference walks (rad/s).
+    pub walk_yaw_rate: f64,
+    /// How long the other mode must be asked for before a switch (s).
+    pub hold_s: f64,
+    /// Blend time of a switch (s).
+    pub blend_s: f64,
+}
+
+impl Default for HybridGains {
+    fn default() -> Self {
+        Self {
+            horizon_s: 0.8,
+            walk_speed: 0.15,
+            walk_yaw_rate: 0.2,
+            hold_s: 0.2,
+            blend_s: 0.4,
+        }
+    }
+}
+
+/// Which tracker leads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// The locomotion policy.
+    Walk,
+    /// The stance tracker.
+    Stand,
+}
+
+/// See the module doc.
+pub struct HybridTracker {
+    walk: LocoFollowTracker,
+    stand: Box<dyn Tracker>,
+    gains: HybridGains,
+    control_dt: f64,
+    mode: Mode,
+    /// Share of the walking tracker in the command (0 standing, 1 walking).
+    share: f64,
+    asked_walk: bool,
+    asked_for_s: f64,
+    switches: u32,
+}
+
+impl HybridTracker {
+    /// Starts standing.
+    pub fn new(
+        walk: LocoFollowTracker,
+        stand: Box<dyn Tracker>,
+        gains: HybridGains,
+        control_dt: f64,
+    ) -> Self {
+        Self {
+            walk,
+            stand,
+            gains,
+            control_dt,
+            mode: Mode::Stand,
+            share: 0.0,
+            asked_walk: false,
+            asked_for_s: 0.0,
+            switches: 0,
+        }
+    }
+
+    /// The leading tracker.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Switches so far.
+    pub fn switches(&self) -> u32 {
+        self.switches
+    }
+
+    /// The walking tracker's share of the last command (0..1).
+    pub fn share(&self) -> f64 {
+        self.share
+    }
+
+    /// Whether the reference pelvis moving from `a` to `b` in `dt` walks.
+    fn walks(&self, a: &Isometry3<f64>, b: &Isometry3<f64>, dt: f64) -> bool {
+        let v = (b.translation.vector.xy() - a.translation.vector.xy()).norm() / dt;
+        let mut dyaw = yaw_of(&b.rotation) - yaw_of(&a.rotation);
+        dyaw = (dyaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+            - std::f64::consts::PI;
+        v > self.gains.walk_speed || (dyaw / dt).abs() > self.gains.walk_yaw_rate
+    }
+}
+
+fn blend(a: &[f64], b: &[f64], s: f64) -> Vec<f64> {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (1.0 - s) * x + s * y)
+        .collect()
+}
+
+impl Tracker for HybridTracker {
+    fn name(&self) -> &str {
+        "hybrid"
+    }
+
+    fn look_ahead(&mut self, now: f64, reference_at: &dyn Fn(f64) -> Reference) {
+        self.walk.look_ahead(now, reference_at);
+        self.stand.look_ahead(now, reference_at);
+        let h = self.gains.horizon_s;
+        let walking = self.walks(
+            &reference_at(now).config.base,
+            &reference_at(now + h).config.base,
+            h,
+        );
+        if walking == self.asked_walk {
+            self.asked_for_s += self.control_dt;
+        } else {
+            self.asked_walk = walking;
+            self.asked_for_s = self.control_dt;
+        }
+    }
+
+    fn command(&mut self, reference: &Reference, measured: &MeasuredState) -> JointCommand {
+        let wanted = if self.asked_walk {
+            Mode::Walk
+        } else {
+            Mode::Stand
+        };
+        if wanted != self.mode && self.asked_for_s + 1e-9 >= self.gains.hold_s {
+            self.mode = wanted;
+            self.switches += 1;
+        }
+        let step = self.control_dt / self.gains.blend_s.max(self.control_dt);
+        self.share = match self.mode {
+            Mode::Walk => (self.share + step).min(1.0),
+            Mode::Stand => (self.share - step).max(0.0),
+        };
+        let w = self.walk.command(reference, measured);
+        let s = self.stand.command(reference, measured);
+        let k = self.share;
+        JointCommand {
+            q: blend(&s.q, &w.q, k),
+            qd: blend(&s.qd, &w.qd, k),
+            kp: blend(&s.kp, &w.kp, k),
+            kd: blend(&s.kd, &w.kd, k),
+            tau_ff: blend(&s.tau_ff, &w.tau_ff, k),
+        }
+    }
+
+    fn effort(&self) -> &[f64] {
+        self.stand.effort()
+    }
+}
