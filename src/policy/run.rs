@@ -393,12 +393,14 @@ pub fn walk(
     let mut slip = StanceSlip::default();
     // the yaw change, unwrapped tick by tick
     let (mut turned, mut last_yaw) = (0.0f64, yaw0);
+    let default_pose = holosoma_default_pose(model);
+    // measured once per tick: after a tick's steps, for its fall test and the next command
+    let mut measured = sim.measure();
     let wall = Instant::now();
     for k in 0..ticks {
         let t = k as f64 * dt_tick;
         let c = schedule.at(t);
         tracker.set_command(c);
-        let measured = sim.measure();
         if let [Some(l), Some(r)] = soles {
             let f = &measured.feet;
             slip.add(
@@ -410,7 +412,7 @@ pub fn walk(
         let reference = Reference {
             config: Configuration {
                 base: measured.config.base,
-                q: holosoma_default_pose(model),
+                q: default_pose.clone(),
             },
             qd: vec![0.0; model.ndof()],
         };
@@ -426,7 +428,8 @@ pub fn walk(
         cx += (c.vx * co - c.vy * s) * dt_tick;
         cy += (c.vx * s + c.vy * co) * dt_tick;
         cyaw += c.yaw_rate * dt_tick;
-        let base = sim.measure().config.base;
+        measured = sim.measure();
+        let base = measured.config.base;
         let yaw = yaw_of(&base.rotation);
         turned += wrap_angle(yaw - last_yaw);
         last_yaw = yaw;
@@ -508,9 +511,9 @@ pub fn track(
     let mut clock = Clock::default();
     let (mut fell, mut fall_time, mut error) = (false, None, None);
     let (mut joint_err, mut mpjpe, mut xy_err, mut n) = (0.0, 0.0, 0.0, 0usize);
+    let mut measured = sim.measure();
     let wall = Instant::now();
     for (k, frame) in clip.iter().enumerate().take(ticks) {
-        let measured = sim.measure();
         let mut reference = Reference {
             config: frame.clone(),
             qd: vec![0.0; model.ndof()],
@@ -541,7 +544,8 @@ pub fn track(
         if let Some(e) = tracker.error() {
             error.get_or_insert(e.to_string());
         }
-        let base = sim.measure().config.base;
+        measured = sim.measure();
+        let base = measured.config.base;
         // relative to the clip's pelvis: the dance itself goes low
         let next = &clip[(k + 1).min(frames - 1)];
         let mut ref_base = next.base;
