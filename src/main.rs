@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use wbumi::bench::physics;
@@ -156,43 +156,10 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Run a benchmark suite (scenarios x variants x rollouts) and write results/<suite>/.
-    Bench {
-        /// Suite name (scenarios/suites/<name>.toml: paper, ci) or file.
-        #[arg(long, default_value = "paper")]
-        suite: String,
-        /// Override the rollouts per cell.
-        #[arg(long)]
-        rollouts: Option<usize>,
-        /// Only these variants (default: the suite's).
-        #[arg(long, num_args = 1..)]
-        variants: Vec<String>,
-        /// Threads (default: all cores).
-        #[arg(long, default_value_t = 0)]
-        threads: usize,
-        /// Output folder (default: results/<suite>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Compare against this summary.json and fail on regressions beyond the suite's tolerance.
-        #[arg(long)]
-        baseline: Option<PathBuf>,
-        /// Record the K worst rollouts of each cell to <out>/recordings/ (MCAP; .rrd too with the `rerun` feature).
-        #[arg(long, default_value_t = 0)]
-        record_worst: usize,
-        /// Gains of the balance tracker (a TOML file of `BalanceGains` fields; the ones it
-        /// leaves out keep their defaults), in place of the suite's `[balance_gains]`; they
-        /// are written to summary.json with the suite. Only for a suite with `tracker =
-        /// "balance"`.
-        #[arg(long)]
-        balance_gains: Option<PathBuf>,
-    },
+    /// Run a benchmark suite (trackers x scenarios x variants x rollouts) and write results/<suite>/.
+    Bench(cli::bench::BenchArgs),
     /// Compare two bench summaries (summary.json, or their folders): per-cell deltas, regressions flagged.
-    Compare {
-        /// Baseline.
-        baseline: PathBuf,
-        /// New results.
-        new: PathBuf,
-    },
+    Compare(cli::bench::CompareArgs),
     /// The paper's offline table: autoregressive generation on held-out categories.
     Offline {
         /// Clip folders (the split is recomputed by category as in training).
@@ -465,95 +432,6 @@ fn collect_clips(p: &std::path::Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-fn print_deltas(deltas: &[wbumi::bench::suite::Delta]) {
-    println!(
-        "{:14} {:10} {:16} {:>10} {:>10} {:>9}",
-        "scenario", "variant", "metric", "baseline", "new", "delta"
-    );
-    for d in deltas {
-        println!(
-            "{:14} {:10} {:16} {:10.3} {:10.3} {:+9.3}{}",
-            d.scenario,
-            d.variant,
-            d.metric,
-            d.baseline,
-            d.new,
-            d.new - d.baseline,
-            if d.regression { "  REGRESSION" } else { "" }
-        );
-    }
-}
-
-/// Re-runs (bit-identically) and records the `k` worst rollouts of each cell: failed ones
-/// first, then by EE position error.
-fn record_worst_rollouts(
-    model: &RobotModel,
-    table: &ActuatorTable,
-    spec: &wbumi::bench::suite::SuiteSpec,
-    rollouts: &[wbumi::deploy::RolloutResult],
-    k: usize,
-    dir: &std::path::Path,
-) -> Result<()> {
-    let sim = SimConfig::preset(&spec.physics).context("physics preset")?;
-    for sc_name in &spec.scenarios {
-        let scenario = wbumi::scenario::find_scenario(sc_name)?;
-        for v_name in &spec.variants {
-            let variant = wbumi::deploy::Variant::named(v_name)?;
-            let mut cell: Vec<&wbumi::deploy::RolloutResult> = rollouts
-                .iter()
-                .filter(|r| r.scenario == scenario.name && r.variant == variant.name)
-                .collect();
-            let badness = |r: &wbumi::deploy::RolloutResult| {
-                (
-                    !r.success as u8,
-                    r.metrics.as_ref().map_or(f64::INFINITY, |m| m.ee_pos_cm),
-                )
-            };
-            cell.sort_by(|a, b| {
-                badness(b)
-                    .partial_cmp(&badness(a))
-                    .unwrap_or(std::cmp::Ordering::Equal)
-            });
-            for r in cell.into_iter().take(k) {
-                let stem = format!("{}_{}_{:03}", scenario.name, variant.name, r.index);
-                let mcap = dir.join(format!("{stem}.mcap"));
-                let rrd = dir.join(format!("{stem}.rrd"));
-                let want_rrd = cfg!(feature = "rerun");
-                let mut rec = wbumi::log::RolloutRecorders::create(
-                    model,
-                    &scenario,
-                    Some(&mcap),
-                    want_rrd.then_some(rrd.as_path()),
-                    false,
-                )?;
-                let setup = wbumi::deploy::RolloutSetup {
-                    model,
-                    table,
-                    sim: &sim,
-                    tracker: spec.tracker,
-                    balance_gains: spec.balance_gains.as_ref(),
-                    scenario: &scenario,
-                    variant: &variant,
-                    seed: r.seed,
-                    control_hz: 50.0,
-                };
-                let again = wbumi::deploy::run_rollout(
-                    &setup,
-                    Some(&mut |t: &wbumi::deploy::RolloutTick<'_>| rec.record(t)),
-                );
-                for p in rec.finish()? {
-                    println!(
-                        "recorded {} ({})",
-                        p.display(),
-                        again.failure.as_deref().unwrap_or("success")
-                    );
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
 /// A `--speed` factor must be a positive, finite fraction.
 fn check_speed(speed: f64) -> Result<()> {
     if speed > 0.0 && speed.is_finite() {
@@ -581,23 +459,6 @@ fn read_clip_at_speed(file: &Path, fps: f64, speed: f64) -> Option<wbumi::motion
 /// A time in seconds with two decimals, or `-` for none.
 fn seconds_or_dash(t: Option<f64>) -> String {
     t.map(|t| format!("{t:.2}")).unwrap_or_else(|| "-".into())
-}
-
-/// Reads a TOML file of balance gains (the fields it leaves out keep their defaults) and
-/// checks them.
-fn read_balance_gains(path: &Path) -> Result<BalanceGains> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let gains = toml::from_str::<BalanceGains>(&text)
-        .with_context(|| format!("{}: not balance gains", path.display()))?;
-    gains
-        .check()
-        .map_err(|(field, message)| anyhow!("{}: {field}: {message}", path.display()))?;
-    Ok(gains)
-}
-
-fn load_default() -> Result<(RobotModel, ActuatorTable)> {
-    robot::load_g1().context("loading wbumi's G1 model")
 }
 
 fn print_episode(what: &str, s: &EpisodeSummary, json: bool) -> Result<()> {
@@ -659,7 +520,7 @@ fn main() -> Result<()> {
         Cmd::Info { urdf, json } => {
             let model = match urdf {
                 Some(p) => RobotModel::from_urdf_file(&p)?,
-                None => load_default()?.0,
+                None => cli::load_default()?.0,
             };
             for w in &model.warnings {
                 eprintln!("warning: {w}");
@@ -712,7 +573,7 @@ fn main() -> Result<()> {
             }
         }
         Cmd::Stand { seconds, physics } => {
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let cfg = physics.config()?;
             let mut tracker = physics.tracker(&model, &table)?;
             let opts = EpisodeOptions {
@@ -730,7 +591,7 @@ fn main() -> Result<()> {
             rerun,
             physics,
         } => {
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let cfg = physics.config()?;
             let clip = read_motion(&motion, fps)?;
             let mut tracker = physics.tracker(&model, &table)?;
@@ -812,9 +673,9 @@ fn main() -> Result<()> {
             }
             let gains = balance_gains
                 .as_deref()
-                .map(read_balance_gains)
+                .map(|p| cli::read_balance_gains(p))
                 .transpose()?;
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let scenario = wbumi::scenario::find_scenario(&scenario)?;
             let variant = wbumi::deploy::Variant::named(&variant)?;
             let sim = SimConfig::preset(&physics)
@@ -858,124 +719,8 @@ fn main() -> Result<()> {
                 );
             }
         }
-        Cmd::Bench {
-            suite,
-            rollouts,
-            variants,
-            threads,
-            out,
-            baseline,
-            record_worst,
-            balance_gains,
-        } => {
-            use wbumi::bench::suite as bs;
-            let (model, table) = load_default()?;
-            let mut spec = bs::SuiteSpec::find(&suite)?;
-            if let Some(path) = &balance_gains {
-                spec.balance_gains = Some(read_balance_gains(path)?);
-                spec.check_balance_gains().map_err(|(field, message)| {
-                    anyhow!("--balance-gains {}: {field}: {message}", path.display())
-                })?;
-            }
-            if let Some(n) = rollouts {
-                spec.rollouts = n;
-            }
-            if !variants.is_empty() {
-                for v in &variants {
-                    wbumi::deploy::Variant::named(v)?;
-                }
-                spec.variants = variants;
-            }
-            let dir = out.unwrap_or_else(|| PathBuf::from("results").join(&spec.name));
-            let total = spec.scenarios.len() * spec.variants.len() * spec.rollouts;
-            eprintln!(
-                "bench {}: {} scenarios x {} variants x {} rollouts = {total} rollouts",
-                spec.name,
-                spec.scenarios.len(),
-                spec.variants.len(),
-                spec.rollouts
-            );
-            let bar = indicatif::ProgressBar::new(total as u64);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:40} {pos}/{len} rollouts, {elapsed} elapsed, ETA {eta}",
-                )
-                .expect("template"),
-            );
-            let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-            let run = bs::run_suite(&spec, &model, &table, threads, &|d, n| {
-                bar.set_position(d as u64);
-                if !tty && (d * 10 / n) != ((d - 1) * 10 / n) {
-                    eprintln!("  {d}/{n} rollouts");
-                }
-            })?;
-            bar.finish_and_clear();
-            for p in bs::write_results(&dir, &run)? {
-                println!("wrote {}", p.display());
-            }
-            println!(
-                "{total} rollouts in {:.1} s on {} threads: {:.2} rollouts/s, {:.1} simulated s per wall s",
-                run.timing.wall_s, run.timing.threads, run.timing.rollouts_per_s, run.timing.sim_s_per_wall_s
-            );
-            for c in &run.summary.cells {
-                let ee = c.metrics["ee_pos_cm"].map_or("--".into(), |m| {
-                    format!("{:.2} ± {:.2}", m.mean, m.std_sample)
-                });
-                println!(
-                    "  {:14} {:10} success {:3}/{:<3} upright {:3}/{:<3} EE pos {} cm",
-                    c.scenario,
-                    c.variant,
-                    c.success.successes,
-                    c.success.n,
-                    c.upright.successes,
-                    c.upright.n,
-                    ee
-                );
-            }
-            if record_worst > 0 {
-                record_worst_rollouts(
-                    &model,
-                    &table,
-                    &spec,
-                    &run.rollouts,
-                    record_worst,
-                    &dir.join("recordings"),
-                )?;
-            }
-            if let Some(b) = baseline {
-                let base = bs::read_summary(&b)?;
-                let deltas = bs::compare(&base, &run.summary, &spec.tolerance);
-                print_deltas(&deltas);
-                let n = deltas.iter().filter(|d| d.regression).count();
-                if n > 0 {
-                    bail!("{n} regressions against {}", b.display());
-                }
-                println!("no regressions against {}", b.display());
-            }
-        }
-        Cmd::Compare { baseline, new } => {
-            use wbumi::bench::suite as bs;
-            let path = |p: PathBuf| {
-                if p.is_dir() {
-                    p.join("summary.json")
-                } else {
-                    p
-                }
-            };
-            let (bp, np) = (path(baseline), path(new));
-            let base = bs::read_summary(&bp)?;
-            let new = bs::read_summary(&np)?;
-            let deltas = bs::compare(&base, &new, &new.suite.tolerance);
-            print_deltas(&deltas);
-            let n = deltas.iter().filter(|d| d.regression).count();
-            if n > 0 {
-                bail!(
-                    "{n} regressions of {} against {}",
-                    np.display(),
-                    bp.display()
-                );
-            }
-        }
+        Cmd::Bench(args) => cli::bench::bench(args)?,
+        Cmd::Compare(args) => cli::bench::compare(args)?,
         Cmd::Train {
             command:
                 TrainCmd::Encoder {
@@ -1112,7 +857,7 @@ fn main() -> Result<()> {
                 },
         } => {
             use wbumi::generator::wbumi::{data as wd, model::DitConfig, train as wt};
-            let (model, _) = load_default()?;
+            let (model, _) = cli::load_default()?;
             let mut config = DitConfig::named(&config)
                 .with_context(|| format!("--config: unknown \"{config}\" (small, paper)"))?;
             config.oracle = !no_oracle;
@@ -1240,7 +985,7 @@ fn main() -> Result<()> {
             json,
         } => {
             use wbumi::generator::wbumi::{data as wd, offline, WbumiGenerator};
-            let (model, _) = load_default()?;
+            let (model, _) = cli::load_default()?;
             let dir = checkpoint.unwrap_or_else(wbumi::generator::wbumi::default_checkpoint_dir);
             let clips: Vec<(String, wbumi::motion::Motion)> =
                 wd::load_labelled_clips(&data, csv_fps, &mut |_, _| {})
@@ -1356,7 +1101,7 @@ fn main() -> Result<()> {
         Cmd::BenchGenerator { calls, json } => {
             use wbumi::bench::generator::{generator_latency, matmul_gflops};
             use wbumi::generator::wbumi::model::DitConfig;
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let stand = wbumi::robot::standing::standing_configuration(&model, &table);
             let shipped = wbumi::generator::wbumi::default_checkpoint_dir();
             let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -1416,7 +1161,7 @@ fn main() -> Result<()> {
                     pelvis_orientation_weight,
                 },
         } => {
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table)?;
             if let Some(w) = pelvis_orientation_weight {
                 synth.set_pelvis_orientation_weight(w)?;
@@ -1459,7 +1204,7 @@ fn main() -> Result<()> {
         } => {
             check_speed(speed)?;
             use rayon::prelude::*;
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let mut files = Vec::new();
             for p in motion {
                 collect_clips(&p, &mut files)?;
@@ -1567,11 +1312,11 @@ fn main() -> Result<()> {
         } => {
             use rayon::prelude::*;
             check_speed(speed)?;
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let cfg = SimConfig::preset(&physics)
                 .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
             let gains = match &balance_gains {
-                Some(path) => read_balance_gains(path)?,
+                Some(path) => cli::read_balance_gains(path)?,
                 None => BalanceGains::default(),
             };
             let mut files = Vec::new();
@@ -1715,7 +1460,7 @@ fn main() -> Result<()> {
             frames,
             json,
         } => {
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             let posture = table.stand_pose();
             let clips: Vec<PathBuf> = if motion.is_empty() {
                 let s = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data");
@@ -1778,7 +1523,7 @@ fn main() -> Result<()> {
             if !(seconds > 0.0) {
                 bail!("--seconds must be positive");
             }
-            let (model, table) = load_default()?;
+            let (model, table) = cli::load_default()?;
             // warm-up (caches, CPU clock) so that the first row is timed like the others
             physics::bench_config(&model, &table, &SimConfig::accurate(), 1.0)?;
             let mut rows = Vec::new();

@@ -57,7 +57,8 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         rollouts: 2,
         seed: 7,
         physics: "fast".into(),
-        tracker: TrackerKind::Pd,
+        trackers: vec![TrackerKind::Pd],
+        tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
     };
@@ -105,7 +106,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         .all(|p| std::fs::metadata(p).unwrap().len() > 0));
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     assert!(
-        report.contains("## drawer_close") && report.contains("Success rates"),
+        report.contains("### drawer_close") && report.contains("Success rates"),
         "{report}"
     );
     let back = wbumi::bench::suite::read_summary(&out.join("summary.json")).unwrap();
@@ -172,7 +173,8 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
         rollouts: 2,
         seed: 3,
         physics: "fast".into(),
-        tracker: TrackerKind::Pd,
+        trackers: vec![TrackerKind::Pd],
+        tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
     };
@@ -232,7 +234,7 @@ fn a_suites_balance_gains_reach_the_tracker_and_its_files() {
     assert_eq!(back.suite.balance_gains, Some(gains));
     let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
     assert!(
-        report.contains("tracker `balance` with `look_ahead_s = 0.0`"),
+        report.contains("trackers `balance` with balance gains `look_ahead_s = 0.0`"),
         "{report}"
     );
     // refused, naming the gain (or the table)
@@ -272,7 +274,8 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
         rollouts: 1,
         seed: 0,
         physics: "fast".into(),
-        tracker: TrackerKind::Pd,
+        trackers: vec![TrackerKind::Pd],
+        tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
     };
@@ -308,4 +311,132 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
             "{field}: {e}"
         );
     }
+}
+
+/// The tracker axis: a suite of two trackers runs every scenario × variant under each, keeps
+/// the cells apart (summary, rollouts.csv, REPORT, plots, compare) and counts the hybrid's
+/// switches; the rollouts of a cell meet the same seeds under either tracker.
+#[test]
+fn a_suite_of_two_trackers_runs_every_cell_under_each() {
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-trackers-{}", std::process::id()));
+    let spec = SuiteSpec {
+        name: "axis".into(),
+        scenarios: short_scenarios(&dir.join("scenarios"))[..1].to_vec(),
+        variants: vec!["ik".into()],
+        rollouts: 2,
+        seed: 1,
+        physics: "fast".into(),
+        trackers: vec![TrackerKind::Pd, TrackerKind::Hybrid],
+        tracker: None,
+        balance_gains: None,
+        tolerance: Tolerance::default(),
+    };
+    let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
+    let cells: Vec<(&str, &str)> = run
+        .summary
+        .cells
+        .iter()
+        .map(|c| (c.tracker.as_str(), c.variant.as_str()))
+        .collect();
+    assert_eq!(cells, [("pd", "ik"), ("hybrid", "ik")]);
+    assert_eq!(run.rollouts.len(), 4);
+    let seeds = |t: &str| -> Vec<u64> {
+        run.rollouts
+            .iter()
+            .filter(|r| r.tracker == t)
+            .map(|r| r.seed)
+            .collect()
+    };
+    assert_eq!(seeds("pd"), seeds("hybrid"));
+    // pd has no modes; the hybrid reports its switches (a standing scenario: none needed)
+    assert!(run.summary.cells[0].switches.is_none());
+    let sw = run.summary.cells[1]
+        .switches
+        .as_ref()
+        .expect("hybrid switches");
+    assert!(sw.per_rollout >= 0.0 && sw.falls_after_switch <= sw.falls);
+    assert!(run
+        .rollouts
+        .iter()
+        .filter(|r| r.tracker == "hybrid")
+        .all(|r| r.switch_times_s.is_some()));
+    let csv = rollouts_csv(&run.rollouts);
+    assert!(csv.starts_with("scenario,variant,tracker,"), "{csv}");
+    assert_eq!(
+        csv.lines().filter(|l| l.contains(",hybrid,")).count(),
+        2,
+        "{csv}"
+    );
+    let out = dir.join("results");
+    write_results(&out, &run).unwrap();
+    assert!(out.join("plots/pd").is_dir() && out.join("plots/hybrid").is_dir());
+    let report = std::fs::read_to_string(out.join("REPORT.md")).unwrap();
+    for part in [
+        "## Tracker `pd`",
+        "## Tracker `hybrid`",
+        "## Success, tracker against tracker",
+        "## Mode switches",
+    ] {
+        assert!(report.contains(part), "{part}: {report}");
+    }
+    let back = wbumi::bench::suite::read_summary(&out.join("summary.json")).unwrap();
+    assert_eq!(back, run.summary);
+    // compare keeps the trackers apart: a baseline cell of a tracker the new run lacks is
+    // missing, even though the same scenario × variant ran under the other
+    let compare = wbumi::bench::suite::compare;
+    assert!(compare(&back, &run.summary, &spec.tolerance)
+        .iter()
+        .all(|d| !d.regression));
+    let mut pd_only = run.summary.clone();
+    pd_only.cells.retain(|c| c.tracker == "pd");
+    let d = compare(&run.summary, &pd_only, &spec.tolerance);
+    assert!(
+        d.iter()
+            .any(|d| d.tracker == "hybrid" && d.metric == "cell missing" && d.regression),
+        "{d:?}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Suite files name trackers by name; an unknown one, one named twice, or `tracker` beside
+/// `trackers` is refused naming the file, the field and the value; the one-tracker spelling
+/// still reads.
+#[test]
+fn a_suites_trackers_are_checked_before_any_rollout() {
+    let dir = std::env::temp_dir().join(format!("wbumi-tracker-names-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let suite = |trackers: &str| {
+        let path = dir.join("suite.toml");
+        let text = format!(
+            "name = \"t\"\nscenarios = [\"drawer_close\"]\nvariants = [\"ik\"]\nrollouts = 1\n{trackers}\n"
+        );
+        std::fs::write(&path, text).unwrap();
+        SuiteSpec::find(path.to_str().unwrap())
+    };
+    assert_eq!(suite("").unwrap().trackers, [TrackerKind::Pd]);
+    assert_eq!(
+        suite("tracker = \"balance\"").unwrap().trackers,
+        [TrackerKind::Balance]
+    );
+    assert_eq!(
+        suite("trackers = [\"pd\", \"loco-policy\", \"hybrid\"]")
+            .unwrap()
+            .trackers,
+        [
+            TrackerKind::Pd,
+            TrackerKind::LocoPolicy,
+            TrackerKind::Hybrid
+        ]
+    );
+    for (text, named) in [
+        ("trackers = [\"pd\", \"sonic\"]", "sonic"),
+        ("trackers = [\"pd\", \"pd\"]", "trackers[1]"),
+        ("trackers = []", "trackers"),
+        ("tracker = \"pd\"\ntrackers = [\"hybrid\"]", "tracker"),
+    ] {
+        let e = suite(text).unwrap_err().to_string();
+        assert!(e.contains("suite.toml") && e.contains(named), "{text}: {e}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -221,14 +221,26 @@ fn an_altered_or_missing_vendored_file_names_the_expected_hash() {
         e.contains("ppo_g1_29dof.onnx") && e.contains(&format!("expected {}", loco.sha256)),
         "{e}"
     );
-    std::fs::remove_file(dir.join("ppo_g1_29dof.onnx")).unwrap();
-    let e = vendored::load_from(&dir, "loco-ppo")
+    // the suite's check (hash only, no parse) refuses it the same way
+    let e = vendored::verify_in(&dir, "loco-ppo")
         .unwrap_err()
         .to_string();
-    assert!(
-        e.contains(&format!("expected sha256 {}", loco.sha256)),
-        "{e}"
-    );
+    assert!(e.contains(&format!("expected {}", loco.sha256)), "{e}");
+    std::fs::remove_file(dir.join("ppo_g1_29dof.onnx")).unwrap();
+    for e in [
+        vendored::load_from(&dir, "loco-ppo")
+            .unwrap_err()
+            .to_string(),
+        vendored::verify_in(&dir, "loco-ppo")
+            .unwrap_err()
+            .to_string(),
+    ] {
+        assert!(
+            e.contains("ppo_g1_29dof.onnx")
+                && e.contains(&format!("expected sha256 {}", loco.sha256)),
+            "{e}"
+        );
+    }
     let e = vendored::load_from(&dir, "walker").unwrap_err().to_string();
     assert!(e.contains("no vendored policy named \"walker\""), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();

@@ -75,6 +75,11 @@ pub trait Tracker {
     fn telemetry(&self) -> Option<&BalanceTelemetry> {
         None
     }
+    /// Times (s, as shown by [`Tracker::look_ahead`]) at which a tracker that switches
+    /// between modes switched; none for a tracker without modes.
+    fn switch_times(&self) -> Option<&[f64]> {
+        None
+    }
 }
 
 /// The trackers wbumi provides, by name.
@@ -111,6 +116,34 @@ pub enum TrackerError {
 }
 
 impl TrackerKind {
+    /// Every tracker, in the order reports list them.
+    pub const ALL: [TrackerKind; 5] = [
+        Self::Pd,
+        Self::Balance,
+        Self::Tsid,
+        Self::LocoPolicy,
+        Self::Hybrid,
+    ];
+
+    /// The name suite files and `--tracker` spell (`pd`, `loco-policy`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Pd => "pd",
+            Self::Balance => "balance",
+            Self::Tsid => "tsid",
+            Self::LocoPolicy => "loco-policy",
+            Self::Hybrid => "hybrid",
+        }
+    }
+
+    /// The vendored policy files (`models/policies/`) the tracker loads.
+    pub fn policy_files(self) -> &'static [&'static str] {
+        match self {
+            Self::LocoPolicy | Self::Hybrid => &["loco-ppo"],
+            Self::Pd | Self::Balance | Self::Tsid => &[],
+        }
+    }
+
     /// Whether the tracker takes [`BalanceGains`]: the balancing tracker, its TSID
     /// realization and the hybrid (whose stance tracker it is).
     pub fn uses_balance_gains(self) -> bool {

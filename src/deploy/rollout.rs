@@ -78,6 +78,9 @@ pub struct RolloutResult {
     pub scenario: String,
     /// Variant name.
     pub variant: String,
+    /// Tracker name (as suite files spell it).
+    #[serde(default)]
+    pub tracker: String,
     /// Rollout index within its cell.
     pub index: usize,
     /// Seed.
@@ -100,6 +103,9 @@ pub struct RolloutResult {
     pub generator_calls: usize,
     /// Gripper events that closed on nothing.
     pub missed_grasps: usize,
+    /// When a tracker with modes (`hybrid`) switched (s); none for the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switch_times_s: Option<Vec<f64>>,
     /// Wall time of the rollout (s); not part of deterministic outputs.
     #[serde(skip_serializing, default)]
     pub wall_s: f64,
@@ -113,11 +119,22 @@ pub struct RolloutResult {
 }
 
 impl RolloutResult {
+    /// Whether the rollout fell within `window_s` after a tracker switch.
+    pub fn fell_after_switch(&self, window_s: f64) -> bool {
+        match (self.fall_time_s, &self.switch_times_s) {
+            (Some(fall), Some(switches)) => switches
+                .iter()
+                .any(|&t| t <= fall + 1e-9 && fall - t <= window_s),
+            _ => false,
+        }
+    }
+
     /// A result for `setup` that has not run (not upright, no metrics, no failure yet).
     pub fn not_run(setup: &RolloutSetup<'_>) -> Self {
         Self {
             scenario: setup.scenario.name.clone(),
             variant: setup.variant.name.clone(),
+            tracker: setup.tracker.name().to_string(),
             index: 0,
             seed: setup.seed,
             success: false,
@@ -129,6 +146,7 @@ impl RolloutResult {
             sim_seconds: 0.0,
             generator_calls: 0,
             missed_grasps: 0,
+            switch_times_s: None,
             wall_s: 0.0,
             generator_wall_s: 0.0,
             executed: Vec::new(),
@@ -619,6 +637,7 @@ fn rollout_inner(
         }
     }
     result.executed = measured_frames;
+    result.switch_times_s = tracker.switch_times().map(<[f64]>::to_vec);
     result.generator_wall_s = if result.generator_calls > 0 {
         gen_wall / result.generator_calls as f64
     } else {

@@ -63,7 +63,9 @@ pub struct HybridTracker {
     share: f64,
     asked_walk: bool,
     asked_for_s: f64,
-    switches: u32,
+    /// The time [`Tracker::look_ahead`] last showed (s).
+    now: f64,
+    switch_times: Vec<f64>,
 }
 
 impl HybridTracker {
@@ -83,7 +85,8 @@ impl HybridTracker {
             share: 0.0,
             asked_walk: false,
             asked_for_s: 0.0,
-            switches: 0,
+            now: 0.0,
+            switch_times: Vec::new(),
         }
     }
 
@@ -93,8 +96,8 @@ impl HybridTracker {
     }
 
     /// Switches so far.
-    pub fn switches(&self) -> u32 {
-        self.switches
+    pub fn switches(&self) -> usize {
+        self.switch_times.len()
     }
 
     /// The walking tracker's share of the last command (0..1).
@@ -125,6 +128,7 @@ impl Tracker for HybridTracker {
     }
 
     fn look_ahead(&mut self, now: f64, reference_at: &dyn Fn(f64) -> Reference) {
+        self.now = now;
         self.walk.look_ahead(now, reference_at);
         self.stand.look_ahead(now, reference_at);
         let h = self.gains.horizon_s;
@@ -149,7 +153,7 @@ impl Tracker for HybridTracker {
         };
         if wanted != self.mode && self.asked_for_s + 1e-9 >= self.gains.hold_s {
             self.mode = wanted;
-            self.switches += 1;
+            self.switch_times.push(self.now);
         }
         let step = self.control_dt / self.gains.blend_s.max(self.control_dt);
         self.share = match self.mode {
@@ -170,5 +174,9 @@ impl Tracker for HybridTracker {
 
     fn effort(&self) -> &[f64] {
         self.stand.effort()
+    }
+
+    fn switch_times(&self) -> Option<&[f64]> {
+        Some(&self.switch_times)
     }
 }

@@ -261,6 +261,7 @@ impl OnnxPolicy {
 
     /// [`OnnxPolicy::load`] from bytes already read (`path` names them in errors).
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self, PolicyError> {
+        use_portable_kernels();
         let onnx_err = |message: String| PolicyError::Onnx {
             file: path.to_path_buf(),
             message,
@@ -393,6 +394,29 @@ impl OnnxPolicy {
 /// physics that runs next (rapier, compiled for SSE) pays for the dirty upper vector state
 /// on every instruction: measured here (AMD EPYC, 2 cores), a rapier G1 step between
 /// inferences took 2.3 times as long (373 -> 873 µs).
+/// The x86_64 features whose kernels tract may not pick (see [`use_portable_kernels`]).
+pub const NON_PORTABLE_X86_FEATURES: &str =
+    "-avx,-avx2,-fma,-f16c,-avx512f,-avx512vnni,-avx512fp16,-avxvnni,-amx-int8,-amx-bf16";
+
+/// tract picks its kernels by what the CPU has (AVX-512, AVX2 with FMA, ...) and they round
+/// differently; a closed loop amplifies a last-bit difference into a different rollout, so
+/// the same seed gave other numbers on another machine. Unless the environment sets
+/// `TRACT_CPU_ISA` itself, the policies run on tract's portable kernels, the same on every
+/// x86_64 machine. The cost, measured when it was chosen (AMD EPYC, `wbumi policy walk`):
+/// 130 µs per policy tick instead of 78 with AVX2/FMA, 2.6 ms per simulated second of the
+/// physics' 130. `TRACT_CPU_ISA=+avx` (any value) keeps tract's own choice. Takes effect before tract first
+/// looks at the CPU, which is the first policy loaded in the process. Other architectures
+/// keep tract's choice.
+fn use_portable_kernels() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if cfg!(target_arch = "x86_64") && std::env::var_os("TRACT_CPU_ISA").is_none() {
+            tract_onnx::prelude::tract_linalg::knobs::TRACT_CPU_ISA
+                .set(Some(NON_PORTABLE_X86_FEATURES.to_string()));
+        }
+    });
+}
+
 fn clear_upper_vector_state() {
     #[cfg(target_arch = "x86_64")]
     {

@@ -81,10 +81,28 @@ pub fn names() -> Result<Vec<String>, PolicyError> {
         .collect())
 }
 
+/// Checks that the vendored file `name` of the shipped folder is present with the
+/// manifest's sha256, without parsing it; returns its path.
+pub fn verify(name: &str) -> Result<PathBuf, PolicyError> {
+    verify_in(&holosoma_dir(), name)
+}
+
+/// [`verify`] in `dir`.
+pub fn verify_in(dir: &Path, name: &str) -> Result<PathBuf, PolicyError> {
+    let (path, _) = read_verified(dir, name)?;
+    Ok(path)
+}
+
 /// Loads the vendored file `name` from `dir` after checking its hash: a missing file or one
 /// whose sha256 differs from the manifest's is an error naming the file and the expected
 /// hash (and how to fetch it again).
 pub fn load_from(dir: &Path, name: &str) -> Result<OnnxPolicy, PolicyError> {
+    let (path, bytes) = read_verified(dir, name)?;
+    OnnxPolicy::from_bytes(&path, &bytes)
+}
+
+/// The bytes of the vendored file `name` in `dir`, checked against the manifest's sha256.
+fn read_verified(dir: &Path, name: &str) -> Result<(PathBuf, Vec<u8>), PolicyError> {
     let manifest = read_manifest(dir)?;
     let entry = manifest
         .file
@@ -113,7 +131,7 @@ pub fn load_from(dir: &Path, name: &str) -> Result<OnnxPolicy, PolicyError> {
             ),
         });
     }
-    OnnxPolicy::from_bytes(&path, &bytes)
+    Ok((path, bytes))
 }
 
 /// [`load_from`] the shipped folder.

@@ -1,0 +1,261 @@
+//! The benchmark suite: trackers × scenarios × variants × rollouts, run in parallel (rayon), summarized
+//! as the paper does (each metric averaged over a rollout's frames, then mean ± std across
+//! rollouts; success rates with 95 % Wilson intervals), written atomically to
+//! `results/<suite>/` as `summary.json`, `rollouts.csv`, `REPORT.md`, `timing.json` and SVG
+//! plots. `summary.json` and `rollouts.csv` hold no wall times, so the same seeds give the
+//! same bytes whatever the thread count.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::deploy::{run_rollout, RolloutResult, RolloutSetup, Variant};
+use crate::robot::{ActuatorTable, RobotModel};
+use crate::scenario::{find_scenario, Scenario};
+use crate::sim::SimConfig;
+
+mod report;
+mod spec;
+mod summary;
+
+pub use report::{report_markdown, scenario_plot_svg, PAPER_SHELF_TABLE};
+pub use spec::{rollout_seed, suite_dir, SuiteError, SuiteSpec, Tolerance};
+pub use summary::{
+    compare, read_summary, rollouts_csv, summarize_cell, CellSummary, Delta, SuiteSummary,
+    SwitchSummary, FALL_AFTER_SWITCH_S, METRICS,
+};
+
+/// Wall-time figures of a run (kept out of the deterministic files).
+#[derive(Debug, Clone, Serialize)]
+pub struct SuiteTiming {
+    /// Threads used.
+    pub threads: usize,
+    /// Wall time of the whole suite (s).
+    pub wall_s: f64,
+    /// Rollouts per wall second.
+    pub rollouts_per_s: f64,
+    /// Simulated seconds per wall second, all threads together.
+    pub sim_s_per_wall_s: f64,
+    /// Mean generator wall time per call (ms), per variant.
+    pub generator_ms_per_call: BTreeMap<String, f64>,
+}
+
+/// One rollout with panics caught (a panicking rollout is a failed rollout, the suite goes on).
+pub fn run_rollout_caught(setup: &RolloutSetup<'_>, index: usize) -> RolloutResult {
+    let caught =
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_rollout(setup, None)));
+    let mut r = caught.unwrap_or_else(|p| {
+        let msg = p
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_else(|| "unknown".into());
+        let mut r = RolloutResult::not_run(setup);
+        r.failure = Some(format!("panic: {msg}"));
+        r
+    });
+    r.index = index;
+    r
+}
+
+/// Everything a suite run produced.
+pub struct SuiteRun {
+    /// The deterministic summary.
+    pub summary: SuiteSummary,
+    /// Every rollout, in suite order.
+    pub rollouts: Vec<RolloutResult>,
+    /// Wall-time figures.
+    pub timing: SuiteTiming,
+}
+
+/// Runs a suite on `threads` threads (0: all cores), calling `progress(done, total)` after
+/// each rollout.
+pub fn run_suite(
+    spec: &SuiteSpec,
+    model: &RobotModel,
+    table: &ActuatorTable,
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SuiteRun, SuiteError> {
+    // a spec built in code, or changed after it was read, is checked as a file is
+    spec.validate(Path::new(&format!("suite {}", spec.name)))?;
+    let scenarios: Vec<Scenario> = spec
+        .scenarios
+        .iter()
+        .map(|s| find_scenario(s))
+        .collect::<Result<_, _>>()?;
+    let variants: Vec<Variant> = spec
+        .variants
+        .iter()
+        .map(|v| Variant::named(v).expect("validated"))
+        .collect();
+    let sim = SimConfig::preset(&spec.physics).expect("validated");
+    let mut jobs = Vec::new();
+    for ti in 0..spec.trackers.len() {
+        for si in 0..scenarios.len() {
+            for vi in 0..variants.len() {
+                for i in 0..spec.rollouts {
+                    jobs.push((ti, si, vi, i));
+                }
+            }
+        }
+    }
+    let total = jobs.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| SuiteError::File {
+            file: PathBuf::from("<thread pool>"),
+            message: e.to_string(),
+        })?;
+    // the recorded motions' FID features (scenarios with a clip, when the encoder loads)
+    let encoder = scenarios
+        .iter()
+        .any(|s| s.loaded_motion.is_some())
+        .then(|| crate::fid::MotionEncoder::load(&crate::fid::default_encoder_dir()).ok())
+        .flatten();
+    let reference_features: Vec<Option<Vec<f64>>> = scenarios
+        .iter()
+        .map(|s| {
+            let (e, m) = (encoder.as_ref()?, s.loaded_motion.as_deref()?);
+            let m = m.resample(crate::generator::FPS).ok()?;
+            let n = ((s.duration_s * m.fps) as usize + 1).min(m.len());
+            let frames: Vec<_> = (0..n).map(|k| m.frame(k)).collect();
+            e.clip_embedding(&frames).ok()
+        })
+        .collect();
+    let clock = Instant::now();
+    let run: Vec<(RolloutResult, Option<Vec<f64>>)> = pool.install(|| {
+        jobs.par_iter()
+            .map(|&(ti, si, vi, i)| {
+                let sc = &scenarios[si];
+                let setup = RolloutSetup {
+                    model,
+                    table,
+                    sim: &sim,
+                    tracker: spec.trackers[ti],
+                    balance_gains: spec.balance_gains.as_ref(),
+                    scenario: sc,
+                    variant: &variants[vi],
+                    seed: rollout_seed(spec.seed, &sc.name, i),
+                    control_hz: 50.0,
+                };
+                let mut r = run_rollout_caught(&setup, i);
+                let feature = match (&encoder, &reference_features[si]) {
+                    (Some(e), Some(_)) => e.clip_embedding(&r.executed).ok(),
+                    _ => None,
+                };
+                r.executed = Vec::new();
+                let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                progress(d, total);
+                (r, feature)
+            })
+            .collect()
+    });
+    let (rollouts, features): (Vec<RolloutResult>, Vec<Option<Vec<f64>>>) = run.into_iter().unzip();
+    let wall_s = clock.elapsed().as_secs_f64();
+    let mut cells = Vec::new();
+    for &tracker in &spec.trackers {
+        for (si, sc) in scenarios.iter().enumerate() {
+            for v in &variants {
+                let in_cell = |r: &RolloutResult| {
+                    r.scenario == sc.name && r.variant == v.name && r.tracker == tracker.name()
+                };
+                let rs: Vec<&RolloutResult> = rollouts.iter().filter(|r| in_cell(r)).collect();
+                let mut cell = summarize_cell(&sc.name, v, tracker, &rs);
+                if let Some(reference) = reference_features[si].as_ref() {
+                    // rollouts that fell before one FID window have no feature
+                    let exec: Vec<Vec<f64>> = rollouts
+                        .iter()
+                        .zip(&features)
+                        .filter(|(r, _)| in_cell(r))
+                        .filter_map(|(_, f)| f.clone())
+                        .collect();
+                    let refs = vec![reference.clone(); exec.len()];
+                    cell.fid = crate::fid::fid(&exec, &refs).ok();
+                }
+                cells.push(cell);
+            }
+        }
+    }
+    let mut generator_ms_per_call = BTreeMap::new();
+    for v in &variants {
+        let (mut s, mut n) = (0.0, 0usize);
+        for r in rollouts
+            .iter()
+            .filter(|r| r.variant == v.name && r.generator_calls > 0)
+        {
+            s += r.generator_wall_s;
+            n += 1;
+        }
+        if n > 0 {
+            generator_ms_per_call.insert(v.name.clone(), 1e3 * s / n as f64);
+        }
+    }
+    let sim_s: f64 = rollouts.iter().map(|r| r.sim_seconds).sum();
+    let timing = SuiteTiming {
+        threads: pool.current_num_threads(),
+        wall_s,
+        rollouts_per_s: total as f64 / wall_s.max(1e-9),
+        sim_s_per_wall_s: sim_s / wall_s.max(1e-9),
+        generator_ms_per_call,
+    };
+    Ok(SuiteRun {
+        summary: SuiteSummary {
+            suite: spec.clone(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            cells,
+        },
+        rollouts,
+        timing,
+    })
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SuiteError> {
+    crate::motion::write_atomic(path, bytes).map_err(|e| SuiteError::File {
+        file: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Writes a run's files into `dir` (each atomically).
+pub fn write_results(dir: &Path, run: &SuiteRun) -> Result<Vec<PathBuf>, SuiteError> {
+    let mut written = Vec::new();
+    let mut put = |name: &str, bytes: Vec<u8>| -> Result<(), SuiteError> {
+        let p = dir.join(name);
+        write_atomic(&p, &bytes)?;
+        written.push(p);
+        Ok(())
+    };
+    let mut json = serde_json::to_string_pretty(&run.summary).expect("summary serializes");
+    json.push('\n');
+    put("summary.json", json.into_bytes())?;
+    put("rollouts.csv", rollouts_csv(&run.rollouts).into_bytes())?;
+    put(
+        "timing.json",
+        serde_json::to_string_pretty(&run.timing)
+            .expect("timing serializes")
+            .into_bytes(),
+    )?;
+    put(
+        "REPORT.md",
+        report_markdown(&run.summary, Some(&run.timing)).into_bytes(),
+    )?;
+    let mut plotted: Vec<(&str, &str)> = Vec::new();
+    for c in &run.summary.cells {
+        if !plotted.contains(&(c.tracker.as_str(), c.scenario.as_str())) {
+            plotted.push((&c.tracker, &c.scenario));
+        }
+    }
+    for (tracker, sc) in plotted {
+        put(
+            &report::plot_path(tracker, sc),
+            scenario_plot_svg(&run.summary, tracker, sc).into_bytes(),
+        )?;
+    }
+    Ok(written)
+}

@@ -1,0 +1,256 @@
+//! The suite file: which scenarios, variants and trackers run, how many rollouts, and the
+//! regression tolerances; validated before any rollout runs.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::TrackerKind;
+use crate::deploy::Variant;
+use crate::sim::SimConfig;
+
+/// Errors of the suite.
+#[derive(Debug, thiserror::Error)]
+pub enum SuiteError {
+    /// A suite or results file could not be read or written.
+    #[error("{file}: {message}")]
+    File {
+        /// The file.
+        file: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// A suite field is invalid.
+    #[error("{file}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        file: PathBuf,
+        /// The field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A scenario of the suite failed to load.
+    #[error(transparent)]
+    Scenario(#[from] crate::scenario::ScenarioError),
+}
+
+/// A suite file (`scenarios/suites/<name>.toml`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SuiteSpec {
+    /// Suite name (the results folder).
+    pub name: String,
+    /// Scenario names or files.
+    pub scenarios: Vec<String>,
+    /// Variant names.
+    pub variants: Vec<String>,
+    /// Rollouts per scenario, variant and tracker.
+    pub rollouts: usize,
+    /// Suite seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Physics preset.
+    #[serde(default = "default_physics")]
+    pub physics: String,
+    /// The trackers that execute every scenario × variant (cells are scenario × variant ×
+    /// tracker); empty in a file that names one `tracker` instead (see [`SuiteSpec::find`]).
+    #[serde(default, deserialize_with = "non_empty_trackers")]
+    pub trackers: Vec<TrackerKind>,
+    /// One tracker (the older spelling of `trackers = [...]`): read, folded into
+    /// `trackers`, never written.
+    #[serde(default, skip_serializing)]
+    pub tracker: Option<TrackerKind>,
+    /// Gains of the balance tracker (a `[balance_gains]` table of
+    /// [`crate::control::BalanceGains`] fields; the ones it leaves out keep their defaults);
+    /// none: the defaults. Only with a tracker that uses them (`balance`, `tsid`, `hybrid`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub balance_gains: Option<crate::control::BalanceGains>,
+    /// Regression tolerances for `wbumi compare` and the CI gate.
+    #[serde(default)]
+    pub tolerance: Tolerance,
+}
+
+/// `trackers`, refused when the file writes it empty (absent is fine: see `tracker`).
+fn non_empty_trackers<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Vec<TrackerKind>, D::Error> {
+    let trackers = Vec::<TrackerKind>::deserialize(d)?;
+    if trackers.is_empty() {
+        return Err(serde::de::Error::custom(
+            "trackers: must name at least one tracker",
+        ));
+    }
+    Ok(trackers)
+}
+
+fn default_physics() -> String {
+    "fast".into()
+}
+
+/// When a cell counts as regressed against a baseline: a metric mean grows by more than
+/// `max(absolute, relative · |baseline|)` in its unit, or a success rate drops by more than
+/// `success_drop` (absolute).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Tolerance {
+    /// Relative growth allowed.
+    pub relative: f64,
+    /// Absolute growth allowed (metric units: cm, cm/s, deg).
+    pub absolute: f64,
+    /// Success-rate drop allowed.
+    pub success_drop: f64,
+}
+
+impl Default for Tolerance {
+    fn default() -> Self {
+        Self {
+            relative: 0.10,
+            absolute: 0.05,
+            success_drop: 0.2,
+        }
+    }
+}
+
+/// The folder of the shipped suites.
+pub fn suite_dir() -> PathBuf {
+    crate::scenario::scenario_dir().join("suites")
+}
+
+impl SuiteSpec {
+    /// Loads a suite by name (`scenarios/suites/<name>.toml`) or path.
+    pub fn find(name_or_path: &str) -> Result<Self, SuiteError> {
+        let p = Path::new(name_or_path);
+        let file = if p.extension().is_some_and(|e| e == "toml") {
+            p.to_path_buf()
+        } else {
+            suite_dir().join(format!("{name_or_path}.toml"))
+        };
+        let text = std::fs::read_to_string(&file).map_err(|e| SuiteError::File {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
+        let mut spec: SuiteSpec = toml::from_str(&text).map_err(|e| SuiteError::File {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        spec.fold_tracker(&file)?;
+        spec.validate(&file)?;
+        Ok(spec)
+    }
+
+    /// Folds the one-tracker spelling (`tracker = "pd"`) into `trackers`; neither set: `pd`.
+    /// Both set is an error naming `file`.
+    pub fn fold_tracker(&mut self, file: &Path) -> Result<(), SuiteError> {
+        match (self.tracker.take(), self.trackers.is_empty()) {
+            (Some(t), true) => self.trackers = vec![t],
+            (None, true) => self.trackers = vec![TrackerKind::Pd],
+            (None, false) => {}
+            (Some(_), false) => {
+                return Err(SuiteError::Invalid {
+                    file: file.to_path_buf(),
+                    field: "tracker".into(),
+                    message: "set together with `trackers`; name them all in `trackers`".into(),
+                })
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks the suite's fields (at least one rollout, scenario and tracker, known variants
+    /// and physics preset, no tracker twice, the policy files of the learned trackers present
+    /// and unaltered, balance gains that fit a tracker); errors name `file`, the field and the
+    /// value.
+    pub fn validate(&self, file: &Path) -> Result<(), SuiteError> {
+        let bad = |field: &str, message: String| SuiteError::Invalid {
+            file: file.to_path_buf(),
+            field: field.into(),
+            message,
+        };
+        if self.rollouts == 0 {
+            return Err(bad("rollouts", "must be at least 1".into()));
+        }
+        if self.scenarios.is_empty() {
+            return Err(bad("scenarios", "must name at least one scenario".into()));
+        }
+        for (i, v) in self.variants.iter().enumerate() {
+            Variant::named(v).map_err(|e| bad(&format!("variants[{i}]"), e.to_string()))?;
+        }
+        if self.trackers.is_empty() {
+            return Err(bad("trackers", "must name at least one tracker".into()));
+        }
+        for (i, t) in self.trackers.iter().enumerate() {
+            let field = format!("trackers[{i}]");
+            if self.trackers[..i].contains(t) {
+                return Err(bad(&field, format!("\"{}\" named twice", t.name())));
+            }
+            for policy in t.policy_files() {
+                crate::policy::vendored::verify(policy).map_err(|e| {
+                    bad(
+                        &field,
+                        format!("\"{}\" needs the policy file {policy:?}: {e}", t.name()),
+                    )
+                })?;
+            }
+        }
+        if SimConfig::preset(&self.physics).is_none() {
+            return Err(bad(
+                "physics",
+                format!("unknown preset \"{}\"", self.physics),
+            ));
+        }
+        self.check_balance_gains()
+            .map_err(|(field, message)| bad(&field, message))
+    }
+
+    /// Whether the suite's balance gains fit its tracker and are valid
+    /// ([`crate::control::BalanceGains::check`]); the error is (field, what is wrong).
+    pub fn check_balance_gains(&self) -> Result<(), (String, String)> {
+        let Some(g) = &self.balance_gains else {
+            return Ok(());
+        };
+        if !self.trackers.iter().any(|t| t.uses_balance_gains()) {
+            let names: Vec<&str> = self.trackers.iter().map(|t| t.name()).collect();
+            return Err((
+                "balance_gains".into(),
+                format!(
+                    "set, but no tracker uses them (trackers {names:?}; they apply to `balance`, `tsid` and `hybrid`)"
+                ),
+            ));
+        }
+        g.check()
+            .map_err(|(field, message)| (format!("balance_gains.{field}"), message))
+    }
+}
+
+/// The seed of rollout `index` of `scenario` in a suite seeded `suite_seed`. It does not
+/// depend on the variant, so every method meets the same planner noise and initial state in
+/// rollout `index` (paired comparisons).
+pub fn rollout_seed(suite_seed: u64, scenario: &str, index: usize) -> u64 {
+    // FNV-1a over the name, then splitmix64 of the mix
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in scenario.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    let mut z = h
+        ^ suite_seed.wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        ^ (index as u64).wrapping_mul(0xd1b5_4a32_d192_ed03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seeds_differ_per_scenario_and_index_not_per_variant() {
+        let a = rollout_seed(0, "shelf_pnp", 0);
+        assert_ne!(a, rollout_seed(0, "shelf_pnp", 1));
+        assert_ne!(a, rollout_seed(0, "drawer_close", 0));
+        assert_ne!(a, rollout_seed(1, "shelf_pnp", 0));
+        assert_eq!(a, rollout_seed(0, "shelf_pnp", 0));
+    }
+}

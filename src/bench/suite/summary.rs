@@ -1,0 +1,406 @@
+//! A suite's deterministic results: the per-cell summaries (`summary.json`), the per-rollout
+//! rows (`rollouts.csv`) and the comparison against a baseline.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::{SuiteError, SuiteSpec, Tolerance};
+use crate::control::TrackerKind;
+use crate::deploy::{RolloutResult, Variant};
+use crate::metrics::aggregate::{SuccessRate, Summary};
+
+/// The metrics of the report, in table order: (key, row label).
+pub const METRICS: [(&str, &str); 6] = [
+    ("ee_pos_cm", "EE pos. (cm)"),
+    ("ee_vel_cm_s", "EE vel. (cm/s)"),
+    ("ee_orient_deg", "EE orient. (deg)"),
+    ("foot_slip_cm_s", "Foot slip (cm/s)"),
+    ("mpjpe_cm", "Root-rel. MPJPE (cm)"),
+    ("joint_rot_deg", "Joint rot. err. (deg)"),
+];
+
+/// The window after a tracker switch within which a fall is counted against the switch (s).
+pub const FALL_AFTER_SWITCH_S: f64 = 1.0;
+
+/// How often a tracker with modes switched in a cell, and the falls that followed a switch.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SwitchSummary {
+    /// Switches per rollout, mean over the cell's rollouts.
+    pub per_rollout: f64,
+    /// The most switches in one rollout.
+    pub max: usize,
+    /// Falls within [`FALL_AFTER_SWITCH_S`] after a switch.
+    pub falls_after_switch: usize,
+    /// Falls in all.
+    pub falls: usize,
+}
+
+/// The summary of one scenario × variant × tracker cell.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct CellSummary {
+    /// Scenario.
+    pub scenario: String,
+    /// Variant.
+    pub variant: String,
+    /// Tracker (as suite files spell it; empty in a summary written before the tracker axis,
+    /// whose one tracker is the suite's).
+    #[serde(default)]
+    pub tracker: String,
+    /// Variant's column label.
+    pub label: String,
+    /// Rollouts run.
+    pub rollouts: usize,
+    /// Rollouts that ran to their end (no fall, blow-up, error or panic).
+    pub completed: usize,
+    /// Task success.
+    pub success: SuccessRate,
+    /// Stayed upright throughout.
+    pub upright: SuccessRate,
+    /// Per metric: mean ± std over the rollouts that produced it (none where no rollout did,
+    /// or the metric does not apply).
+    pub metrics: BTreeMap<String, Option<Summary>>,
+    /// Failure reasons (first word group) and their counts.
+    pub failures: BTreeMap<String, usize>,
+    /// FID of the executed whole-body motions of the cell's rollouts against the scenario's
+    /// recorded motion (scenarios with a `[motion]` clip and the shipped encoder only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fid: Option<f64>,
+    /// Mode switches (trackers with modes only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switches: Option<SwitchSummary>,
+}
+
+/// A suite's results.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SuiteSummary {
+    /// The suite as run.
+    pub suite: SuiteSpec,
+    /// wbumi version.
+    pub version: String,
+    /// One entry per tracker × scenario × variant, in suite order.
+    pub cells: Vec<CellSummary>,
+}
+
+/// Short class of a failure message for the counts ("fell", "bottle outside ...").
+fn failure_class(msg: &str) -> String {
+    if msg.starts_with("fell") {
+        "fell".into()
+    } else if msg.starts_with("panic") {
+        "panic".into()
+    } else if msg.contains("outside its target region") {
+        "object outside target".into()
+    } else if msg.contains("still held") {
+        "object still held".into()
+    } else if msg.contains("open (") {
+        "drawer not closed".into()
+    } else if msg.contains("tilted") {
+        "object tilted".into()
+    } else if msg.contains("diverged") {
+        "physics diverged".into()
+    } else {
+        msg.split(':')
+            .next()
+            .unwrap_or(msg)
+            .chars()
+            .take(40)
+            .collect()
+    }
+}
+
+fn metric_value(r: &RolloutResult, key: &str) -> Option<f64> {
+    let m = r.metrics.as_ref()?;
+    match key {
+        "ee_pos_cm" => Some(m.ee_pos_cm),
+        "ee_vel_cm_s" => Some(m.ee_vel_cm_s),
+        "ee_orient_deg" => Some(m.ee_orient_deg),
+        "foot_slip_cm_s" => Some(m.foot_slip_cm_s),
+        "mpjpe_cm" => m.mpjpe_cm,
+        "joint_rot_deg" => m.joint_rot_deg,
+        _ => None,
+    }
+    .filter(|v| v.is_finite())
+}
+
+/// Summarizes the rollouts of one cell.
+pub fn summarize_cell(
+    scenario: &str,
+    variant: &Variant,
+    tracker: TrackerKind,
+    rollouts: &[&RolloutResult],
+) -> CellSummary {
+    let n = rollouts.len();
+    let successes = rollouts.iter().filter(|r| r.success).count();
+    let upright = rollouts.iter().filter(|r| r.upright).count();
+    let mut metrics = BTreeMap::new();
+    for (key, _) in METRICS {
+        let vals: Vec<f64> = rollouts
+            .iter()
+            .filter_map(|r| metric_value(r, key))
+            .collect();
+        metrics.insert(key.to_string(), Summary::of("metric", &vals).ok());
+    }
+    let mut failures = BTreeMap::new();
+    for r in rollouts {
+        if let Some(f) = &r.failure {
+            *failures.entry(failure_class(f)).or_insert(0) += 1;
+        }
+    }
+    let rate = |k| SuccessRate::new(k, n).expect("n > 0");
+    let switched: Vec<usize> = rollouts
+        .iter()
+        .filter_map(|r| r.switch_times_s.as_ref().map(Vec::len))
+        .collect();
+    let switches = (!switched.is_empty()).then(|| SwitchSummary {
+        per_rollout: switched.iter().sum::<usize>() as f64 / switched.len() as f64,
+        max: switched.iter().copied().max().unwrap_or(0),
+        falls_after_switch: rollouts
+            .iter()
+            .filter(|r| r.fell_after_switch(FALL_AFTER_SWITCH_S))
+            .count(),
+        falls: rollouts.iter().filter(|r| r.fall_time_s.is_some()).count(),
+    });
+    CellSummary {
+        scenario: scenario.to_string(),
+        variant: variant.name.clone(),
+        tracker: tracker.name().to_string(),
+        label: variant.label.clone(),
+        rollouts: n,
+        completed: rollouts.iter().filter(|r| r.completed).count(),
+        success: rate(successes),
+        upright: rate(upright),
+        fid: None,
+        metrics,
+        failures,
+        switches,
+    }
+}
+
+/// `rollouts.csv`: one row per rollout (no wall times).
+pub fn rollouts_csv(rollouts: &[RolloutResult]) -> String {
+    let mut s = String::from("scenario,variant,tracker,index,seed,success,upright,completed,fall_time_s,missed_grasps,generator_calls,sim_seconds,switches");
+    for (k, _) in METRICS {
+        s.push(',');
+        s.push_str(k);
+    }
+    s.push_str(",failure\n");
+    let opt = |v: Option<f64>| v.map_or(String::new(), |x| format!("{x:.6}"));
+    for r in rollouts {
+        let _ = write!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{},{:.3},{}",
+            r.scenario,
+            r.variant,
+            r.tracker,
+            r.index,
+            r.seed,
+            r.success,
+            r.upright,
+            r.completed,
+            opt(r.fall_time_s),
+            r.missed_grasps,
+            r.generator_calls,
+            r.sim_seconds,
+            r.switch_times_s
+                .as_ref()
+                .map_or(String::new(), |t| t.len().to_string())
+        );
+        for (k, _) in METRICS {
+            s.push(',');
+            s.push_str(&opt(metric_value(r, k)));
+        }
+        let f = r.failure.clone().unwrap_or_default().replace('"', "'");
+        let _ = writeln!(s, ",\"{f}\"");
+    }
+    s
+}
+
+/// Reads a `summary.json` (one written before the tracker axis too: its one `tracker` is
+/// every cell's).
+pub fn read_summary(path: &Path) -> Result<SuiteSummary, SuiteError> {
+    let text = std::fs::read_to_string(path).map_err(|e| SuiteError::File {
+        file: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let mut summary: SuiteSummary = serde_json::from_str(&text).map_err(|e| SuiteError::File {
+        file: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    summary.suite.fold_tracker(path)?;
+    let only = summary.suite.trackers[0].name();
+    for c in summary.cells.iter_mut().filter(|c| c.tracker.is_empty()) {
+        c.tracker = only.to_string();
+    }
+    Ok(summary)
+}
+
+/// One compared figure.
+#[derive(Debug, Clone, Serialize)]
+pub struct Delta {
+    /// Scenario.
+    pub scenario: String,
+    /// Variant.
+    pub variant: String,
+    /// Tracker.
+    pub tracker: String,
+    /// Metric key or `success`.
+    pub metric: String,
+    /// Baseline value.
+    pub baseline: f64,
+    /// New value.
+    pub new: f64,
+    /// Whether the change is a regression beyond the tolerance.
+    pub regression: bool,
+}
+
+/// Compares `new` against `baseline` cell by cell; cells or metrics missing from either side
+/// are reported as regressions when the baseline has them.
+pub fn compare(baseline: &SuiteSummary, new: &SuiteSummary, tol: &Tolerance) -> Vec<Delta> {
+    let mut out = Vec::new();
+    for b in &baseline.cells {
+        let n = new
+            .cells
+            .iter()
+            .find(|c| c.scenario == b.scenario && c.variant == b.variant && c.tracker == b.tracker);
+        let Some(n) = n else {
+            out.push(Delta {
+                scenario: b.scenario.clone(),
+                variant: b.variant.clone(),
+                tracker: b.tracker.clone(),
+                metric: "cell missing".into(),
+                baseline: b.rollouts as f64,
+                new: 0.0,
+                regression: true,
+            });
+            continue;
+        };
+        out.push(Delta {
+            scenario: b.scenario.clone(),
+            variant: b.variant.clone(),
+            tracker: b.tracker.clone(),
+            metric: "success".into(),
+            baseline: b.success.rate,
+            new: n.success.rate,
+            regression: n.success.rate < b.success.rate - tol.success_drop,
+        });
+        for (key, _) in METRICS {
+            let bm = b.metrics.get(key).cloned().flatten();
+            let nm = n.metrics.get(key).cloned().flatten();
+            if let Some(bm) = bm {
+                let (new_v, reg) = match nm {
+                    Some(nm) => (
+                        nm.mean,
+                        !(nm.mean <= bm.mean + tol.absolute.max(tol.relative * bm.mean.abs())),
+                    ),
+                    None => (f64::NAN, true),
+                };
+                out.push(Delta {
+                    scenario: b.scenario.clone(),
+                    variant: b.variant.clone(),
+                    tracker: b.tracker.clone(),
+                    metric: key.to_string(),
+                    baseline: bm.mean,
+                    new: new_v,
+                    regression: reg,
+                });
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::deploy::RolloutMetrics;
+
+    fn result(variant: &str, i: usize, ee: f64, success: bool) -> RolloutResult {
+        RolloutResult {
+            scenario: "s".into(),
+            variant: variant.into(),
+            tracker: "pd".into(),
+            index: i,
+            seed: 0,
+            success,
+            upright: true,
+            fall_time_s: None,
+            failure: (!success).then(|| "bottle at (0, 0, 0) m, outside its target region".into()),
+            completed: true,
+            metrics: Some(RolloutMetrics {
+                ee_pos_cm: ee,
+                mpjpe_cm: None,
+                ..Default::default()
+            }),
+            sim_seconds: 1.0,
+            generator_calls: 1,
+            missed_grasps: 0,
+            switch_times_s: None,
+            wall_s: 0.0,
+            generator_wall_s: 0.0,
+            executed: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn cells_summarize_and_compare_flags_regressions() {
+        let v = Variant::named("ik").unwrap();
+        let rs = [result("ik", 0, 1.0, true), result("ik", 1, 3.0, false)];
+        let refs: Vec<&RolloutResult> = rs.iter().collect();
+        let c = summarize_cell("s", &v, TrackerKind::Pd, &refs);
+        let ee = c.metrics["ee_pos_cm"].unwrap();
+        assert_eq!(ee.mean, 2.0);
+        assert!((ee.std_sample - 2f64.sqrt()).abs() < 1e-12);
+        assert!(c.metrics["mpjpe_cm"].is_none());
+        assert_eq!(c.success.successes, 1);
+        assert_eq!(c.failures["object outside target"], 1);
+        let spec = SuiteSpec {
+            name: "t".into(),
+            scenarios: vec!["s".into()],
+            variants: vec!["ik".into()],
+            rollouts: 2,
+            seed: 0,
+            physics: "fast".into(),
+            trackers: vec![TrackerKind::Pd],
+            tracker: None,
+            balance_gains: None,
+            tolerance: Tolerance::default(),
+        };
+        let base = SuiteSummary {
+            suite: spec,
+            version: "0".into(),
+            cells: vec![c.clone()],
+        };
+        assert!(compare(&base, &base, &Tolerance::default())
+            .iter()
+            .all(|d| !d.regression));
+        let mut worse = base.clone();
+        worse.cells[0]
+            .metrics
+            .insert("ee_pos_cm".into(), Some(Summary { mean: 2.5, ..ee }));
+        let d = compare(&base, &worse, &Tolerance::default());
+        assert!(d.iter().any(|d| d.metric == "ee_pos_cm" && d.regression));
+        // within tolerance (10 %) is not a regression
+        worse.cells[0]
+            .metrics
+            .insert("ee_pos_cm".into(), Some(Summary { mean: 2.15, ..ee }));
+        assert!(compare(&base, &worse, &Tolerance::default())
+            .iter()
+            .all(|d| !d.regression));
+        // NaN never passes
+        worse.cells[0].metrics.insert(
+            "ee_pos_cm".into(),
+            Some(Summary {
+                mean: f64::NAN,
+                ..ee
+            }),
+        );
+        assert!(compare(&base, &worse, &Tolerance::default())
+            .iter()
+            .any(|d| d.regression));
+        let md = super::super::report_markdown(&base, None);
+        assert!(md.contains("| EE pos. (cm) | 2.00 ± 1.41 |"), "{md}");
+        assert!(super::super::scenario_plot_svg(&base, "pd", "s").starts_with("<svg"));
+    }
+}

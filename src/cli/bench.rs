@@ -1,0 +1,283 @@
+//! `wbumi bench` and `wbumi compare`: run a suite (trackers × scenarios × variants ×
+//! rollouts), write its results, gate it against a baseline; compare two results.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+
+use wbumi::bench::suite::{self as bs, Delta, SuiteSpec};
+use wbumi::control::TrackerKind;
+use wbumi::deploy::{RolloutResult, RolloutSetup, RolloutTick, Variant};
+use wbumi::robot::{ActuatorTable, RobotModel};
+use wbumi::sim::SimConfig;
+
+/// `wbumi bench`.
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Suite name (scenarios/suites/<name>.toml: paper, ci) or file.
+    #[arg(long, default_value = "paper")]
+    suite: String,
+    /// Override the rollouts per cell.
+    #[arg(long)]
+    rollouts: Option<usize>,
+    /// Only these variants (default: the suite's).
+    #[arg(long, num_args = 1..)]
+    variants: Vec<String>,
+    /// Only these trackers (default: the suite's).
+    #[arg(long, num_args = 1.., value_enum)]
+    trackers: Vec<TrackerKind>,
+    /// Threads (default: all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Output folder (default: results/<suite>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Compare against this summary.json and fail on regressions beyond the suite's tolerance.
+    #[arg(long)]
+    baseline: Option<PathBuf>,
+    /// Record the K worst rollouts of each cell to <out>/recordings/ (MCAP; .rrd too with the `rerun` feature).
+    #[arg(long, default_value_t = 0)]
+    record_worst: usize,
+    /// Gains of the balance tracker (a TOML file of `BalanceGains` fields; the ones it
+    /// leaves out keep their defaults), in place of the suite's `[balance_gains]`; they
+    /// are written to summary.json with the suite. Only for a suite with a tracker that uses
+    /// them (`balance`, `tsid`, `hybrid`).
+    #[arg(long)]
+    balance_gains: Option<PathBuf>,
+}
+
+/// `wbumi compare`.
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    /// Baseline.
+    baseline: PathBuf,
+    /// New results.
+    new: PathBuf,
+}
+
+/// Runs `wbumi bench`.
+pub fn bench(args: BenchArgs) -> Result<()> {
+    let (model, table) = super::load_default()?;
+    let mut spec = SuiteSpec::find(&args.suite)?;
+    if let Some(path) = &args.balance_gains {
+        spec.balance_gains = Some(super::read_balance_gains(path)?);
+    }
+    if let Some(n) = args.rollouts {
+        spec.rollouts = n;
+    }
+    if !args.variants.is_empty() {
+        spec.variants = args.variants.clone();
+    }
+    if !args.trackers.is_empty() {
+        spec.trackers = args.trackers.clone();
+    }
+    // the overrides are checked as the file's fields are
+    spec.validate(Path::new("the command line")).map_err(|e| {
+        anyhow!(
+            "--suite {} with the command line's overrides: {e}",
+            args.suite
+        )
+    })?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&spec.name));
+    let total = spec.trackers.len() * spec.scenarios.len() * spec.variants.len() * spec.rollouts;
+    eprintln!(
+        "bench {}: {} trackers x {} scenarios x {} variants x {} rollouts = {total} rollouts",
+        spec.name,
+        spec.trackers.len(),
+        spec.scenarios.len(),
+        spec.variants.len(),
+        spec.rollouts
+    );
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} rollouts, {elapsed} elapsed, ETA {eta}",
+        )
+        .expect("template"),
+    );
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let run = bs::run_suite(&spec, &model, &table, args.threads, &|d, n| {
+        bar.set_position(d as u64);
+        if !tty && (d * 10 / n) != ((d - 1) * 10 / n) {
+            eprintln!("  {d}/{n} rollouts");
+        }
+    })?;
+    bar.finish_and_clear();
+    for p in bs::write_results(&dir, &run)? {
+        println!("wrote {}", p.display());
+    }
+    println!(
+        "{total} rollouts in {:.1} s on {} threads: {:.2} rollouts/s, {:.1} simulated s per wall s",
+        run.timing.wall_s,
+        run.timing.threads,
+        run.timing.rollouts_per_s,
+        run.timing.sim_s_per_wall_s
+    );
+    for c in &run.summary.cells {
+        let ee = c.metrics["ee_pos_cm"].map_or("--".into(), |m| {
+            format!("{:.2} ± {:.2}", m.mean, m.std_sample)
+        });
+        println!(
+            "  {:11} {:14} {:18} success {:3}/{:<3} upright {:3}/{:<3} EE pos {} cm",
+            c.tracker,
+            c.scenario,
+            c.variant,
+            c.success.successes,
+            c.success.n,
+            c.upright.successes,
+            c.upright.n,
+            ee
+        );
+    }
+    if args.record_worst > 0 {
+        record_worst_rollouts(
+            &model,
+            &table,
+            &spec,
+            &run.rollouts,
+            args.record_worst,
+            &dir.join("recordings"),
+        )?;
+    }
+    if let Some(b) = &args.baseline {
+        let base = bs::read_summary(b)?;
+        let deltas = bs::compare(&base, &run.summary, &spec.tolerance);
+        print_deltas(&deltas);
+        let n = deltas.iter().filter(|d| d.regression).count();
+        if n > 0 {
+            bail!("{n} regressions against {}", b.display());
+        }
+        println!("no regressions against {}", b.display());
+    }
+    Ok(())
+}
+
+/// Runs `wbumi compare`.
+pub fn compare(args: CompareArgs) -> Result<()> {
+    let path = |p: PathBuf| {
+        if p.is_dir() {
+            p.join("summary.json")
+        } else {
+            p
+        }
+    };
+    let (bp, np) = (path(args.baseline), path(args.new));
+    let base = bs::read_summary(&bp)?;
+    let new = bs::read_summary(&np)?;
+    let deltas = bs::compare(&base, &new, &new.suite.tolerance);
+    print_deltas(&deltas);
+    let n = deltas.iter().filter(|d| d.regression).count();
+    if n > 0 {
+        bail!(
+            "{n} regressions of {} against {}",
+            np.display(),
+            bp.display()
+        );
+    }
+    Ok(())
+}
+
+fn print_deltas(deltas: &[Delta]) {
+    println!(
+        "{:11} {:14} {:18} {:16} {:>10} {:>10} {:>9}",
+        "tracker", "scenario", "variant", "metric", "baseline", "new", "delta"
+    );
+    for d in deltas {
+        println!(
+            "{:11} {:14} {:18} {:16} {:10.3} {:10.3} {:+9.3}{}",
+            d.tracker,
+            d.scenario,
+            d.variant,
+            d.metric,
+            d.baseline,
+            d.new,
+            d.new - d.baseline,
+            if d.regression { "  REGRESSION" } else { "" }
+        );
+    }
+}
+
+/// Re-runs (bit-identically) and records the `k` worst rollouts of each cell: failed ones
+/// first, then by EE position error.
+fn record_worst_rollouts(
+    model: &RobotModel,
+    table: &ActuatorTable,
+    spec: &SuiteSpec,
+    rollouts: &[RolloutResult],
+    k: usize,
+    dir: &Path,
+) -> Result<()> {
+    let sim = SimConfig::preset(&spec.physics).context("physics preset")?;
+    for &tracker in &spec.trackers {
+        for sc_name in &spec.scenarios {
+            let scenario = wbumi::scenario::find_scenario(sc_name)?;
+            for v_name in &spec.variants {
+                let variant = Variant::named(v_name)?;
+                let mut cell: Vec<&RolloutResult> = rollouts
+                    .iter()
+                    .filter(|r| {
+                        r.scenario == scenario.name
+                            && r.variant == variant.name
+                            && r.tracker == tracker.name()
+                    })
+                    .collect();
+                let badness = |r: &RolloutResult| {
+                    (
+                        !r.success as u8,
+                        r.metrics.as_ref().map_or(f64::INFINITY, |m| m.ee_pos_cm),
+                    )
+                };
+                cell.sort_by(|a, b| {
+                    badness(b)
+                        .partial_cmp(&badness(a))
+                        .unwrap_or(std::cmp::Ordering::Equal)
+                });
+                for r in cell.into_iter().take(k) {
+                    let stem = format!(
+                        "{}_{}_{}_{:03}",
+                        tracker.name(),
+                        scenario.name,
+                        variant.name,
+                        r.index
+                    );
+                    let mcap = dir.join(format!("{stem}.mcap"));
+                    let rrd = dir.join(format!("{stem}.rrd"));
+                    let want_rrd = cfg!(feature = "rerun");
+                    let mut rec = wbumi::log::RolloutRecorders::create(
+                        model,
+                        &scenario,
+                        Some(&mcap),
+                        want_rrd.then_some(rrd.as_path()),
+                        false,
+                    )?;
+                    let setup = RolloutSetup {
+                        model,
+                        table,
+                        sim: &sim,
+                        tracker,
+                        balance_gains: spec.balance_gains.as_ref(),
+                        scenario: &scenario,
+                        variant: &variant,
+                        seed: r.seed,
+                        control_hz: 50.0,
+                    };
+                    let again = wbumi::deploy::run_rollout(
+                        &setup,
+                        Some(&mut |t: &RolloutTick<'_>| rec.record(t)),
+                    );
+                    for p in rec.finish()? {
+                        println!(
+                            "recorded {} ({})",
+                            p.display(),
+                            again.failure.as_deref().unwrap_or("success")
+                        );
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
