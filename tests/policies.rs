@@ -408,11 +408,18 @@ fn loco_policy_follows_the_reference_pelvis_in_its_own_heading_frame() {
         )
     };
     // on the reference and never shown the future: stand (zero command)
-    let c = t.velocity_command(&pose(1.0, 2.0, 0.3), &pose(1.0, 2.0, 0.3));
+    let (c, arrived) = t.velocity_command(&pose(1.0, 2.0, 0.3), &pose(1.0, 2.0, 0.3));
     assert_eq!(c, VelocityCommand::default());
+    assert!(arrived);
+    // 2 cm short: arrived, still standing; 6 cm short of a reference that never walked (a
+    // standing task): not arrived, but not stepped to either
+    let (c, arrived) = t.velocity_command(&pose(1.02, 2.0, 0.3), &pose(1.0, 2.0, 0.3));
+    assert!(arrived && c == VelocityCommand::default(), "{c:?}");
+    let (c, arrived) = t.velocity_command(&pose(1.06, 2.0, 0.0), &pose(1.0, 2.0, 0.0));
+    assert!(!arrived && c == VelocityCommand::default(), "{c:?}");
     // the reference 0.3 m to the robot's left while the robot faces +y: the world error
     // (-0.3, 0) is to its left, a positive vy of k_position x 0.3
-    let c = t.velocity_command(
+    let (c, _) = t.velocity_command(
         &pose(0.7, 0.0, std::f64::consts::FRAC_PI_2),
         &pose(1.0, 0.0, std::f64::consts::FRAC_PI_2),
     );
@@ -429,14 +436,56 @@ fn loco_policy_follows_the_reference_pelvis_in_its_own_heading_frame() {
         qd: vec![0.0; 29],
     };
     t.look_ahead(1.0, &walking);
-    let c = t.velocity_command(&pose(0.5, 0.0, 0.0), &pose(0.5, 0.0, 0.0));
+    let (c, _) = t.velocity_command(&pose(0.5, 0.0, 0.0), &pose(0.5, 0.0, 0.0));
     assert!(
         (c.vx - 0.5).abs() < 1e-9 && c.vy.abs() < 1e-9 && c.yaw_rate.abs() < 1e-9,
         "{c:?}"
     );
     // far behind: clamped at the file's range (+-1 m/s)
-    let c = t.velocity_command(&pose(5.0, 0.0, 0.0), &pose(0.0, 0.0, 0.0));
+    let (c, _) = t.velocity_command(&pose(5.0, 0.0, 0.0), &pose(0.0, 0.0, 0.0));
     assert_eq!(c.vx, 1.0);
+    // the walk just ended (the reference stands from now on): 6 cm short, the command (k x
+    // 0.06 = 0.06 m/s, below the policy's walking threshold) is raised to the threshold
+    let stopped = |_: f64| wbumi::control::Reference {
+        config: wbumi::robot::Configuration {
+            base: pose(1.06, 2.0, 0.0),
+            q: vec![0.0; 29],
+        },
+        qd: vec![0.0; 29],
+    };
+    t.look_ahead(1.02, &stopped);
+    let (c, arrived) = t.velocity_command(&pose(1.06, 2.0, 0.0), &pose(1.0, 2.0, 0.0));
+    assert!(!arrived, "{c:?}");
+    assert!(
+        (c.vx - gains.deadband).abs() < 1e-9 && c.vy.abs() < 1e-9,
+        "{c:?}"
+    );
+    // long after it: stood short, as in a standing task
+    t.look_ahead(1.02 + gains.arrive_window_s + 0.1, &stopped);
+    let (c, _) = t.velocity_command(&pose(1.06, 2.0, 0.0), &pose(1.0, 2.0, 0.0));
+    assert_eq!(c, VelocityCommand::default());
+    // a walk that sways ±0.15 m sideways once per stride (the horizon): the robot on the
+    // sway's centre line is commanded straight ahead, whatever the phase
+    let swaying = |s: f64| wbumi::control::Reference {
+        config: wbumi::robot::Configuration {
+            base: pose(
+                0.2 * s,
+                0.15 * (std::f64::consts::TAU * s / gains.horizon_s).sin(),
+                0.0,
+            ),
+            q: vec![0.0; 29],
+        },
+        qd: vec![0.0; 29],
+    };
+    for now in [1.0, 1.2, 1.5, 1.9] {
+        t.look_ahead(now, &swaying);
+        let followed = t.followed().expect("a look-ahead was shown");
+        let (c, _) = t.velocity_command(&followed, &pose(0.2 * now, 0.0, 0.0));
+        assert!(
+            (c.vx - 0.2).abs() < 0.02 && c.vy.abs() < 0.03,
+            "at {now} s: {c:?}"
+        );
+    }
 }
 
 #[test]

@@ -4,7 +4,9 @@
 //!
 //! The reference walks while its pelvis, over the look-ahead horizon, moves faster than
 //! [`HybridGains::walk_speed`] or turns faster than [`HybridGains::walk_yaw_rate`]; a switch
-//! happens once the other mode has been asked for [`HybridGains::hold_s`] in a row, and the
+//! happens once the other mode has been asked for [`HybridGains::hold_s`] in a row (back to
+//! standing only once the robot has arrived where the reference stands, or after
+//! [`HybridGains::arrive_timeout_s`]), and the
 //! commanded targets, gains and feed-forward move from one tracker's to the other's over
 //! [`HybridGains::blend_s`] (no jump in a commanded joint). Both trackers run every tick, so
 //! each is ready when it takes over.
@@ -29,6 +31,9 @@ pub struct HybridGains {
     pub hold_s: f64,
     /// Blend time of a switch (s).
     pub blend_s: f64,
+    /// Back to standing only once the walking tracker has arrived where the reference
+    /// stands ([`LocoFollowTracker::arrived`]), or this long after the reference stopped (s).
+    pub arrive_timeout_s: f64,
 }
 
 impl Default for HybridGains {
@@ -39,6 +44,7 @@ impl Default for HybridGains {
             walk_yaw_rate: 0.2,
             hold_s: 0.2,
             blend_s: 0.4,
+            arrive_timeout_s: 3.0,
         }
     }
 }
@@ -151,7 +157,10 @@ impl Tracker for HybridTracker {
         } else {
             Mode::Stand
         };
-        if wanted != self.mode && self.asked_for_s + 1e-9 >= self.gains.hold_s {
+        let held = self.asked_for_s + 1e-9 >= self.gains.hold_s;
+        // a walk ends where the reference stands: the stance tracker cannot step there
+        let arrived = self.walk.arrived() || self.asked_for_s + 1e-9 >= self.gains.arrive_timeout_s;
+        if wanted != self.mode && held && (wanted == Mode::Walk || arrived) {
             self.mode = wanted;
             self.switch_times.push(self.now);
         }
@@ -174,6 +183,10 @@ impl Tracker for HybridTracker {
 
     fn effort(&self) -> &[f64] {
         self.stand.effort()
+    }
+
+    fn telemetry(&self) -> Option<&crate::control::BalanceTelemetry> {
+        self.stand.telemetry()
     }
 
     fn switch_times(&self) -> Option<&[f64]> {

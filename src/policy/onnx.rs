@@ -402,10 +402,10 @@ pub const NON_PORTABLE_X86_FEATURES: &str =
 /// differently; a closed loop amplifies a last-bit difference into a different rollout, so
 /// the same seed gave other numbers on another machine. Unless the environment sets
 /// `TRACT_CPU_ISA` itself, the policies run on tract's portable kernels, the same on every
-/// x86_64 machine. The cost, measured when it was chosen (AMD EPYC, `wbumi policy walk`):
-/// 130 µs per policy tick instead of 78 with AVX2/FMA, 2.6 ms per simulated second of the
-/// physics' 130. `TRACT_CPU_ISA=+avx` (any value) keeps tract's own choice. Takes effect before tract first
-/// looks at the CPU, which is the first policy loaded in the process. Other architectures
+/// x86_64 machine. Measured when it was chosen (AMD EPYC, `wbumi policy walk`): 130 µs per
+/// policy tick instead of 78 with AVX2/FMA, 2.6 ms per simulated second of the physics' 130.
+/// `TRACT_CPU_ISA=+avx` (any value) keeps tract's own choice. Takes effect before tract first
+/// looks at the CPU, which is the first policy loaded in the process; other architectures
 /// keep tract's choice.
 fn use_portable_kernels() {
     static ONCE: std::sync::Once = std::sync::Once::new();
