@@ -584,3 +584,63 @@ fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
         "a tick moved a target by {largest_step} rad of a {gap} rad gap"
     );
 }
+
+#[test]
+fn the_hybrid_tracker_stands_only_once_both_feet_carry_the_robot() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    use wbumi::control::{make_tracker, FootContact, GravityFeedForward, TrackerKind};
+    let (model, table) = g1();
+    let start = run::walk_start(&model);
+    let sim = wbumi::sim::RobotSim::new(&model, &table, &SimConfig::policy(), &start).unwrap();
+    // a reference that walks out and back between 0.2 and 1.0 s and stands where the robot
+    // is before and after
+    let at = |s: f64| {
+        let x = if (0.2..1.0).contains(&s) {
+            0.3 * (std::f64::consts::PI * (s - 0.2) / 0.8).sin()
+        } else {
+            0.0
+        };
+        let mut config = start.clone();
+        config.base = Isometry3::from_parts(
+            Translation3::new(x, 0.0, start.base.translation.z),
+            UnitQuaternion::identity(),
+        );
+        wbumi::control::Reference {
+            config,
+            qd: vec![0.0; model.ndof()],
+        }
+    };
+    let switches = |left_n: f64| {
+        let mut t = make_tracker(
+            TrackerKind::Hybrid,
+            &model,
+            &table,
+            GravityFeedForward::Stance,
+            0.02,
+        )
+        .unwrap();
+        let mut measured = sim.measure();
+        measured.feet[0] = FootContact {
+            normal_force_n: left_n,
+            ..Default::default()
+        };
+        measured.feet[1] = FootContact {
+            normal_force_n: 170.0,
+            ..Default::default()
+        };
+        for k in 0..150 {
+            let now = k as f64 * 0.02;
+            measured.time = now;
+            t.look_ahead(now, &at);
+            t.command(&at(now), &measured);
+        }
+        t.switch_times().unwrap().to_vec()
+    };
+    // on both feet: walks, then stands again once the reference has stood for a while
+    let both = switches(170.0);
+    assert_eq!(both.len(), 2, "switches {both:?}");
+    assert!(both[1] > 1.0 && both[1] < 2.0, "switches {both:?}");
+    // on one foot (mid-stride), it keeps walking until the reference has stood 3 s
+    let one = switches(0.0);
+    assert_eq!(one.len(), 1, "switches {one:?}");
+}

@@ -206,6 +206,7 @@ pub fn make_tracker_with_gains(
                 b.gains = balance_gains.clone();
                 Box::new(b)
             },
+            model,
             crate::policy::hybrid::HybridGains::default(),
             control_dt,
         )),

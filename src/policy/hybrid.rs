@@ -9,7 +9,14 @@
 //! [`HybridGains::arrive_timeout_s`]), and the
 //! commanded targets, gains and feed-forward move from one tracker's to the other's over
 //! [`HybridGains::blend_s`] (no jump in a commanded joint). Both trackers run every tick, so
-//! each is ready when it takes over.
+//! each is ready when it takes over. "Arrived" means the walking tracker has stood within
+//! its tolerance on both loaded feet for [`HybridGains::settle_s`]: a switch in mid-stride
+//! hands the stance tracker a split stance.
+//!
+//! From the first walk on, both trackers get the reference with its arm joints re-solved for
+//! the measured body ([`super::reach`]), so the hands go where the reference puts them in
+//! the world even where the walk ended a few centimetres off its footsteps. A reference
+//! that never walks is tracked as `balance` tracks it.
 
 use nalgebra::Isometry3;
 
@@ -34,6 +41,16 @@ pub struct HybridGains {
     /// Back to standing only once the walking tracker has arrived where the reference
     /// stands ([`LocoFollowTracker::arrived`]), or this long after the reference stopped (s).
     pub arrive_timeout_s: f64,
+    /// ... and once it has stood on both feet, each carrying at least
+    /// [`Self::stance_share`] of their total normal force, for this long (s): a switch in
+    /// mid-stride hands the stance tracker a split stance.
+    pub settle_s: f64,
+    /// See [`Self::settle_s`].
+    pub stance_share: f64,
+    /// Both trackers' arm targets re-solved for world-frame hands ([`super::reach`]) from the
+    /// first walk on (faded in over `blend_s`): the offset a walk leaves is made up by the
+    /// arms. `None` leaves them on the reference's joints, as before any walk.
+    pub reach: Option<super::reach::ReachGains>,
 }
 
 impl Default for HybridGains {
@@ -45,6 +62,9 @@ impl Default for HybridGains {
             hold_s: 0.2,
             blend_s: 0.4,
             arrive_timeout_s: 3.0,
+            settle_s: 0.3,
+            stance_share: 0.2,
+            reach: Some(super::reach::ReachGains::default()),
         }
     }
 }
@@ -72,6 +92,11 @@ pub struct HybridTracker {
     /// The time [`Tracker::look_ahead`] last showed (s).
     now: f64,
     switch_times: Vec<f64>,
+    /// How long the robot has stood arrived on both feet (s).
+    settled_s: f64,
+    /// Share of the world-hands correction (0 before the first walk, then up to 1).
+    reach_share: f64,
+    reach: Option<super::reach::WorldHands>,
 }
 
 impl HybridTracker {
@@ -79,10 +104,16 @@ impl HybridTracker {
     pub fn new(
         walk: LocoFollowTracker,
         stand: Box<dyn Tracker>,
+        model: &crate::robot::RobotModel,
         gains: HybridGains,
         control_dt: f64,
     ) -> Self {
+        let reach = gains
+            .reach
+            .clone()
+            .and_then(|g| super::reach::WorldHands::new(model, g));
         Self {
+            reach,
             walk,
             stand,
             gains,
@@ -93,6 +124,8 @@ impl HybridTracker {
             asked_for_s: 0.0,
             now: 0.0,
             switch_times: Vec::new(),
+            settled_s: 0.0,
+            reach_share: 0.0,
         }
     }
 
@@ -159,7 +192,15 @@ impl Tracker for HybridTracker {
         };
         let held = self.asked_for_s + 1e-9 >= self.gains.hold_s;
         // a walk ends where the reference stands: the stance tracker cannot step there
-        let arrived = self.walk.arrived() || self.asked_for_s + 1e-9 >= self.gains.arrive_timeout_s;
+        let [l, r] = measured.feet.map(|f| f.normal_force_n.max(0.0));
+        let double = l.min(r) >= self.gains.stance_share * (l + r) && l + r > 0.0;
+        self.settled_s = if self.walk.arrived() && double {
+            self.settled_s + self.control_dt
+        } else {
+            0.0
+        };
+        let arrived = self.settled_s + 1e-9 >= self.gains.settle_s
+            || self.asked_for_s + 1e-9 >= self.gains.arrive_timeout_s;
         if wanted != self.mode && held && (wanted == Mode::Walk || arrived) {
             self.mode = wanted;
             self.switch_times.push(self.now);
@@ -169,8 +210,18 @@ impl Tracker for HybridTracker {
             Mode::Walk => (self.share + step).min(1.0),
             Mode::Stand => (self.share - step).max(0.0),
         };
-        let w = self.walk.command(reference, measured);
-        let s = self.stand.command(reference, measured);
+        // the arms make up the offset a walk leaves: from the first walk on, faded in
+        if !self.switch_times.is_empty() {
+            self.reach_share = (self.reach_share + step).min(1.0);
+        }
+        let weight = self.reach_share;
+        let retargeted = match self.reach.as_mut() {
+            Some(r) if weight > 0.0 => Some(r.retarget(reference, measured, weight)),
+            _ => None,
+        };
+        let reached = retargeted.as_ref().unwrap_or(reference);
+        let w = self.walk.command(reached, measured);
+        let s = self.stand.command(reached, measured);
         let k = self.share;
         JointCommand {
             q: blend(&s.q, &w.q, k),

@@ -17,6 +17,7 @@ pub mod follow;
 pub mod hybrid;
 pub mod obs;
 pub mod onnx;
+pub mod reach;
 pub mod run;
 pub mod trackers;
 pub mod vendored;
