@@ -150,10 +150,11 @@ fn replay_runs_a_scenario_clip_and_fails_cleanly_without_one() {
     let r = wbumi::deploy::run_rollout(&setup(&without), None);
     assert!(
         !r.success
-            && r.failure
-                .as_deref()
-                .unwrap()
-                .contains("needs a scenario with a motion"),
+            && matches!(
+                &r.failure,
+                Some(wbumi::deploy::RolloutFailure::Setup { message })
+                    if message.contains("needs a scenario with a motion")
+            ),
         "{r:?}"
     );
 }

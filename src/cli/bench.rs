@@ -272,7 +272,10 @@ fn record_worst_rollouts(
                         println!(
                             "recorded {} ({})",
                             p.display(),
-                            again.failure.as_deref().unwrap_or("success")
+                            again
+                                .failure
+                                .as_ref()
+                                .map_or("success".to_string(), |f| f.to_string())
                         );
                     }
                 }

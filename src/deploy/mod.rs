@@ -7,10 +7,12 @@
 //!
 //! [`run_rollout`] runs one rollout of a scenario with a [`Variant`] and measures it.
 
+mod failure;
 mod planner;
 mod rollout;
 mod stream;
 
+pub use failure::{CriterionFailure, RolloutFailure};
 pub use planner::{Chunk, EePlanner};
 pub use rollout::{run_rollout, RolloutMetrics, RolloutResult, RolloutSetup, RolloutTick};
 pub use stream::{interpolate, ReferenceStream};

@@ -8,6 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
+use super::failure::{CriterionFailure, RolloutFailure};
 use super::{EePlanner, ReferenceSource, ReferenceStream, Variant};
 use crate::control::{
     make_tracker_with_gains, BalanceGains, GravityFeedForward, JointCommand, MeasuredState,
@@ -92,7 +93,7 @@ pub struct RolloutResult {
     /// Time of the fall (s).
     pub fall_time_s: Option<f64>,
     /// Why the rollout failed (first reason), if it did.
-    pub failure: Option<String>,
+    pub failure: Option<RolloutFailure>,
     /// Whether the rollout ran to its end (no physics blow-up, generator error or panic).
     pub completed: bool,
     /// The metrics (over the ticks before a fall); none when the rollout did not run.
@@ -338,12 +339,12 @@ fn rollout_inner(
     setup: &RolloutSetup<'_>,
     result: &mut RolloutResult,
     mut observer: Option<&mut dyn FnMut(&RolloutTick<'_>)>,
-) -> Result<(), String> {
+) -> Result<(), RolloutFailure> {
     let (model, scenario, variant) = (setup.model, setup.scenario, setup.variant);
     let link = |name: &str| {
         model
             .link_index(name)
-            .ok_or_else(|| format!("model has no frame {name}"))
+            .ok_or_else(|| RolloutFailure::setup(format!("model has no frame {name}")))
     };
     let hands = [link(g1_frames::LEFT_HAND)?, link(g1_frames::RIGHT_HAND)?];
     let sole_links = [link(g1_frames::LEFT_SOLE)?, link(g1_frames::RIGHT_SOLE)?];
@@ -363,14 +364,15 @@ fn rollout_inner(
         None => standing_configuration(model, setup.table),
     };
     if variant.source == ReferenceSource::Replay && clip.is_none() {
-        return Err(format!(
+        return Err(RolloutFailure::setup(format!(
             "the replay variant needs a scenario with a motion; {} has none",
             scenario.name
-        ));
+        )));
     }
     if scenario.initial.joint_noise_rad > 0.0 {
         let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ 0x1b87_3593);
-        let n = Normal::new(0.0, scenario.initial.joint_noise_rad).map_err(|e| e.to_string())?;
+        let n =
+            Normal::new(0.0, scenario.initial.joint_noise_rad).map_err(RolloutFailure::setup)?;
         for (d, q) in initial.q.iter_mut().enumerate() {
             let lim = model.joints[model.dof_joints[d]].limits;
             *q = (*q + n.sample(&mut rng)).clamp(lim.lower, lim.upper);
@@ -408,10 +410,10 @@ fn rollout_inner(
     let ratio = control_dt / setup.sim.dt;
     let steps_per_tick = ratio.round() as usize;
     if steps_per_tick == 0 || (ratio - steps_per_tick as f64).abs() > 1e-6 {
-        return Err(format!(
+        return Err(RolloutFailure::setup(format!(
             "physics step {} s must divide the control period {} s",
             setup.sim.dt, control_dt
-        ));
+        )));
     }
     let default_gains = BalanceGains::default();
     let mut tracker = make_tracker_with_gains(
@@ -422,14 +424,14 @@ fn rollout_inner(
         control_dt,
         setup.balance_gains.unwrap_or(&default_gains),
     )
-    .map_err(|e| e.to_string())?;
+    .map_err(RolloutFailure::setup)?;
     let mut sim =
-        RobotSim::new(model, setup.table, setup.sim, &initial).map_err(|e| e.to_string())?;
-    sim.add_scene(scenario).map_err(|e| e.to_string())?;
+        RobotSim::new(model, setup.table, setup.sim, &initial).map_err(RolloutFailure::setup)?;
+    sim.add_scene(scenario).map_err(RolloutFailure::setup)?;
 
     let mut generator: Option<Box<dyn Generator>> = match variant.source {
         ReferenceSource::Ik => Some(Box::new(
-            IkGenerator::new(model, initial.q.clone()).map_err(|e| e.to_string())?,
+            IkGenerator::new(model, initial.q.clone()).map_err(RolloutFailure::generator)?,
         )),
         ReferenceSource::Wbumi { look_ahead } => Some(Box::new(
             crate::generator::wbumi::WbumiGenerator::load(
@@ -437,12 +439,14 @@ fn rollout_inner(
                 model,
                 look_ahead,
             )
-            .map_err(|e| e.to_string())?,
+            .map_err(RolloutFailure::generator)?,
         )),
         _ => None,
     };
     let mut direct = match variant.source {
-        ReferenceSource::DirectEe => Some(DirectEe::new(model, &initial, soles0)?),
+        ReferenceSource::DirectEe => {
+            Some(DirectEe::new(model, &initial, soles0).map_err(RolloutFailure::generator)?)
+        }
         _ => None,
     };
     let replay = variant.source == ReferenceSource::Replay;
@@ -514,9 +518,9 @@ fn rollout_inner(
                     time_s: nb as f64 / FPS,
                     seed: setup.seed ^ (nb as u64).wrapping_mul(0x2545_f491_4f6c_dd1d),
                 };
-                let out = generator
-                    .generate(&input)
-                    .map_err(|e| format!("generator at frame {nb}: {e}"))?;
+                let out = generator.generate(&input).map_err(|e| {
+                    RolloutFailure::generator(format!("generator at frame {nb}: {e}"))
+                })?;
                 result.generator_calls += 1;
                 gen_wall += out.wall_s;
                 let latency = variant.latency_s.unwrap_or(out.wall_s);
@@ -538,7 +542,9 @@ fn rollout_inner(
         let reference = match direct.as_mut() {
             Some(d) => {
                 let prev = d.config.clone();
-                let c = d.step(&targets, control_dt)?;
+                let c = d
+                    .step(&targets, control_dt)
+                    .map_err(RolloutFailure::generator)?;
                 let qd =
                     c.q.iter()
                         .zip(&prev.q)
@@ -550,7 +556,9 @@ fn rollout_inner(
             None => stream.sample(t),
         };
         if !reference.config.q.iter().all(|v| v.is_finite()) {
-            return Err(format!("non-finite reference at t = {t:.2} s"));
+            return Err(RolloutFailure::generator(format!(
+                "non-finite reference at t = {t:.2} s"
+            )));
         }
         // the tracker may look ahead along what is already generated (the deployment's
         // reference buffer); the direct-EE IK has no future
@@ -618,7 +626,9 @@ fn rollout_inner(
             gripper_next += 1;
         }
         for _ in 0..steps_per_tick {
-            sim.step().map_err(|e| e.to_string())?;
+            sim.step().map_err(|e| RolloutFailure::Diverged {
+                message: e.to_string(),
+            })?;
         }
         result.sim_seconds = sim.time();
         let base = sim.measure().config.base;
@@ -627,12 +637,11 @@ fn rollout_inner(
         if z < UPRIGHT_PELVIS_M || tilt > UPRIGHT_TILT_DEG {
             result.upright = false;
             result.fall_time_s = Some(sim.time());
-            result.failure = Some(format!(
-                "fell at {:.2} s (pelvis {:.2} m, tilt {:.0} deg)",
-                sim.time(),
-                z,
-                tilt
-            ));
+            result.failure = Some(RolloutFailure::Fell {
+                time_s: sim.time(),
+                pelvis_m: z,
+                tilt_deg: tilt,
+            });
             break;
         }
     }
@@ -645,7 +654,9 @@ fn rollout_inner(
     };
     let m = series
         .metrics(setup.control_hz, direct.is_none())
-        .map_err(|e| format!("metrics: {e}"))?;
+        .map_err(|e| RolloutFailure::Metrics {
+            message: e.to_string(),
+        })?;
     result.metrics = Some(m);
     if !result.upright {
         return Ok(());
@@ -658,13 +669,17 @@ fn rollout_inner(
                 object,
                 tolerance_m,
             } => {
-                let i = sim.object_index(object).ok_or("no drawer")?;
+                let i = sim
+                    .object_index(object)
+                    .ok_or_else(|| RolloutFailure::setup(format!("no drawer {object}")))?;
                 let open = sim.drawer_opening(i).unwrap_or(f64::INFINITY);
                 if open > *tolerance_m {
-                    result.failure.get_or_insert(format!(
-                        "{object} still {:.1} cm open (> {:.1} cm)",
-                        open * 100.0,
-                        tolerance_m * 100.0
+                    result.failure.get_or_insert(RolloutFailure::Criterion(
+                        CriterionFailure::DrawerOpen {
+                            object: object.clone(),
+                            open_m: open,
+                            tolerance_m: *tolerance_m,
+                        },
                     ));
                 }
             }
@@ -674,24 +689,32 @@ fn rollout_inner(
                 max,
                 max_tilt_deg,
             } => {
-                let i = sim.object_index(object).ok_or("no object")?;
+                let i = sim
+                    .object_index(object)
+                    .ok_or_else(|| RolloutFailure::setup(format!("no object {object}")))?;
                 let p = sim.object_pose(i);
                 let v = p.translation.vector;
                 let inside = (0..3).all(|a| v[a] >= min[a] && v[a] <= max[a]);
                 let tilt = tilt_deg(&p);
-                if (0..2).any(|h| sim.held_object(h) == Some(i)) {
-                    result
-                        .failure
-                        .get_or_insert(format!("{object} is still held"));
+                let failed = if (0..2).any(|h| sim.held_object(h) == Some(i)) {
+                    Some(CriterionFailure::StillHeld {
+                        object: object.clone(),
+                    })
                 } else if !inside {
-                    result.failure.get_or_insert(format!(
-                        "{object} at ({:.2}, {:.2}, {:.2}) m, outside its target region",
-                        v.x, v.y, v.z
-                    ));
+                    Some(CriterionFailure::OutsideRegion {
+                        object: object.clone(),
+                        position: [v.x, v.y, v.z],
+                    })
                 } else if max_tilt_deg.is_some_and(|m| tilt > m) {
-                    result
-                        .failure
-                        .get_or_insert(format!("{object} tilted {tilt:.0} deg"));
+                    Some(CriterionFailure::Tilted {
+                        object: object.clone(),
+                        tilt_deg: tilt,
+                    })
+                } else {
+                    None
+                };
+                if let Some(f) = failed {
+                    result.failure.get_or_insert(RolloutFailure::Criterion(f));
                 }
             }
         }

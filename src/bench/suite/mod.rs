@@ -54,7 +54,7 @@ pub fn run_rollout_caught(setup: &RolloutSetup<'_>, index: usize) -> RolloutResu
             .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
             .unwrap_or_else(|| "unknown".into());
         let mut r = RolloutResult::not_run(setup);
-        r.failure = Some(format!("panic: {msg}"));
+        r.failure = Some(crate::deploy::RolloutFailure::Panic { message: msg });
         r
     });
     r.index = index;

@@ -84,32 +84,6 @@ pub struct SuiteSummary {
     pub cells: Vec<CellSummary>,
 }
 
-/// Short class of a failure message for the counts ("fell", "bottle outside ...").
-fn failure_class(msg: &str) -> String {
-    if msg.starts_with("fell") {
-        "fell".into()
-    } else if msg.starts_with("panic") {
-        "panic".into()
-    } else if msg.contains("outside its target region") {
-        "object outside target".into()
-    } else if msg.contains("still held") {
-        "object still held".into()
-    } else if msg.contains("open (") {
-        "drawer not closed".into()
-    } else if msg.contains("tilted") {
-        "object tilted".into()
-    } else if msg.contains("diverged") {
-        "physics diverged".into()
-    } else {
-        msg.split(':')
-            .next()
-            .unwrap_or(msg)
-            .chars()
-            .take(40)
-            .collect()
-    }
-}
-
 fn metric_value(r: &RolloutResult, key: &str) -> Option<f64> {
     let m = r.metrics.as_ref()?;
     match key {
@@ -145,7 +119,7 @@ pub fn summarize_cell(
     let mut failures = BTreeMap::new();
     for r in rollouts {
         if let Some(f) = &r.failure {
-            *failures.entry(failure_class(f)).or_insert(0) += 1;
+            *failures.entry(f.class().to_string()).or_insert(0) += 1;
         }
     }
     let rate = |k| SuccessRate::new(k, n).expect("n > 0");
@@ -211,7 +185,11 @@ pub fn rollouts_csv(rollouts: &[RolloutResult]) -> String {
             s.push(',');
             s.push_str(&opt(metric_value(r, k)));
         }
-        let f = r.failure.clone().unwrap_or_default().replace('"', "'");
+        let f = r
+            .failure
+            .as_ref()
+            .map_or(String::new(), |f| f.to_string())
+            .replace('"', "'");
         let _ = writeln!(s, ",\"{f}\"");
     }
     s
@@ -326,7 +304,14 @@ mod tests {
             success,
             upright: true,
             fall_time_s: None,
-            failure: (!success).then(|| "bottle at (0, 0, 0) m, outside its target region".into()),
+            failure: (!success).then(|| {
+                crate::deploy::RolloutFailure::Criterion(
+                    crate::deploy::CriterionFailure::OutsideRegion {
+                        object: "bottle".into(),
+                        position: [0.0; 3],
+                    },
+                )
+            }),
             completed: true,
             metrics: Some(RolloutMetrics {
                 ee_pos_cm: ee,
