@@ -520,9 +520,26 @@ fn joints_another_controller_drives_are_observed_at_the_policys_targets() {
     assert!((o[37 + right_elbow] - measured).abs() < 1e-6);
 }
 
+/// A standing reference: the configuration `start` with its pelvis moved to `x` (m), facing +x.
+fn pelvis_at_x(
+    model: &wbumi::robot::RobotModel,
+    start: &wbumi::robot::Configuration,
+    x: f64,
+) -> wbumi::control::Reference {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    let mut config = start.clone();
+    config.base = Isometry3::from_parts(
+        Translation3::new(x, 0.0, start.base.translation.z),
+        UnitQuaternion::identity(),
+    );
+    wbumi::control::Reference {
+        config,
+        qd: vec![0.0; model.ndof()],
+    }
+}
+
 #[test]
 fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
-    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
     let (model, table) = g1();
     let mut t = make_tracker(
@@ -539,15 +556,7 @@ fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
     // a reference that stands until 1 s, then walks +x at 0.5 m/s
     let at = |s: f64| {
         let x = 0.5 * (s - 1.0).max(0.0);
-        let mut config = start.clone();
-        config.base = Isometry3::from_parts(
-            Translation3::new(x, 0.0, start.base.translation.z),
-            UnitQuaternion::identity(),
-        );
-        wbumi::control::Reference {
-            config,
-            qd: vec![0.0; model.ndof()],
-        }
+        pelvis_at_x(&model, &start, x)
     };
     let mut last: Option<Vec<f64>> = None;
     let mut largest_step = 0.0f64;
@@ -587,7 +596,6 @@ fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
 
 #[test]
 fn the_hybrid_tracker_stands_only_once_both_feet_carry_the_robot() {
-    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use wbumi::control::{make_tracker, FootContact, GravityFeedForward, TrackerKind};
     let (model, table) = g1();
     let start = run::walk_start(&model);
@@ -600,15 +608,7 @@ fn the_hybrid_tracker_stands_only_once_both_feet_carry_the_robot() {
         } else {
             0.0
         };
-        let mut config = start.clone();
-        config.base = Isometry3::from_parts(
-            Translation3::new(x, 0.0, start.base.translation.z),
-            UnitQuaternion::identity(),
-        );
-        wbumi::control::Reference {
-            config,
-            qd: vec![0.0; model.ndof()],
-        }
+        pelvis_at_x(&model, &start, x)
     };
     let switches = |left_n: f64| {
         let mut t = make_tracker(
