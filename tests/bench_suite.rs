@@ -180,10 +180,26 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
         tolerance: Tolerance::default(),
     };
     let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
+    // over the rollouts that stayed up: a cell whose rollouts all fell has none
     for c in &run.summary.cells {
-        let f = c.fid.unwrap_or_else(|| panic!("{}: no FID", c.variant));
-        assert!(f.is_finite() && f >= 0.0, "{}: {f}", c.variant);
+        match c.fid {
+            Some(f) => assert!(
+                f.is_finite() && f >= 0.0 && c.measured > 0,
+                "{}: {f}",
+                c.variant
+            ),
+            None => assert_eq!(c.measured, 0, "{}: no FID", c.variant),
+        }
     }
+    assert!(
+        run.summary.cells.iter().any(|c| c.fid.is_some()),
+        "{:?}",
+        run.summary
+            .cells
+            .iter()
+            .map(|c| (&c.variant, c.measured))
+            .collect::<Vec<_>>()
+    );
     let report = wbumi::bench::suite::report_markdown(&run.summary, None);
     assert!(report.contains("FID vs the recorded motion"), "{report}");
 }
@@ -238,6 +254,33 @@ fn a_suites_balance_gains_reach_the_tracker_and_its_files() {
         report.contains("trackers `balance` with balance gains `look_ahead_s = 0.0`"),
         "{report}"
     );
+    // the two results' provenance names the gain that differs, and nothing else
+    let (pw, po) = (
+        with.summary.provenance.as_ref().unwrap(),
+        without.summary.provenance.as_ref().unwrap(),
+    );
+    assert_eq!(pw.parameters["trackers.balance.look_ahead_s"], 0.0);
+    let diff = po.differences(pw);
+    assert_eq!(diff.len(), 1, "{diff:?}");
+    assert!(
+        diff[0].starts_with("parameter trackers.balance.look_ahead_s: ")
+            && diff[0].ends_with(" -> 0.0"),
+        "{diff:?}"
+    );
+    // every input is hashed under a path without the machine's folders
+    assert!(
+        pw.inputs.contains_key("models/g1/g1_29dof.urdf"),
+        "{:?}",
+        pw.inputs
+    );
+    assert!(
+        pw.inputs.keys().all(|k| !k.starts_with('/')),
+        "{:?}",
+        pw.inputs
+    );
+    assert!(pw.inputs.values().all(|h| h.len() == 64), "{:?}", pw.inputs);
+    assert!(report.contains("Provenance: commit"), "{report}");
+    assert!(!report.contains(&*dir.to_string_lossy()), "{report}");
     // refused, naming the gain (or the table)
     for (extra, tracker, named) in [
         ("[balance_gains]\nk_dmc = 1.0\n", "balance", "k_dmc"),

@@ -4,4 +4,5 @@
 pub mod generator;
 pub mod ik;
 pub mod physics;
+pub mod provenance;
 pub mod suite;

@@ -99,12 +99,18 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         .expect("template"),
     );
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let run = bs::run_suite(&spec, &model, &table, args.threads, &|d, n| {
+    let mut run = bs::run_suite(&spec, &model, &table, args.threads, &|d, n| {
         bar.set_position(d as u64);
         if !tty && (d * 10 / n) != ((d - 1) * 10 / n) {
             eprintln!("  {d}/{n} rollouts");
         }
     })?;
+    if let Some(p) = run.summary.provenance.as_mut() {
+        p.add_file(&SuiteSpec::file_of(&args.suite));
+        if let Some(g) = &args.balance_gains {
+            p.add_file(g);
+        }
+    }
     bar.finish_and_clear();
     for p in bs::write_results(&dir, &run)? {
         println!("wrote {}", p.display());
@@ -144,6 +150,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     }
     if let Some(b) = &args.baseline {
         let base = bs::read_summary(b)?;
+        print_provenance_differences(&base, &run.summary);
         let deltas = bs::compare(&base, &run.summary, &spec.tolerance);
         print_deltas(&deltas);
         let n = deltas.iter().filter(|d| d.regression).count();
@@ -167,6 +174,7 @@ pub fn compare(args: CompareArgs) -> Result<()> {
     let (bp, np) = (path(args.baseline), path(args.new));
     let base = bs::read_summary(&bp)?;
     let new = bs::read_summary(&np)?;
+    print_provenance_differences(&base, &new);
     let deltas = bs::compare(&base, &new, &new.suite.tolerance);
     print_deltas(&deltas);
     let n = deltas.iter().filter(|d| d.regression).count();
@@ -178,6 +186,28 @@ pub fn compare(args: CompareArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// What made the two results differ (commit, input files, parameters), before the figures.
+fn print_provenance_differences(base: &bs::SuiteSummary, new: &bs::SuiteSummary) {
+    match (&base.provenance, &new.provenance) {
+        (Some(a), Some(b)) => {
+            let d = a.differences(b);
+            if d.is_empty() {
+                println!("provenance: same commit, inputs and parameters");
+            } else {
+                println!("provenance: {} differences (baseline -> new)", d.len());
+                for line in d {
+                    println!("  {line}");
+                }
+            }
+        }
+        (None, _) | (_, None) => {
+            println!(
+                "provenance: not recorded in one of the two results; inputs cannot be compared"
+            )
+        }
+    }
 }
 
 fn print_deltas(deltas: &[Delta]) {

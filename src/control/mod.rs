@@ -151,6 +151,32 @@ impl TrackerKind {
     }
 }
 
+/// The parameters [`make_tracker`] builds `kind` with (defaults included; the joint gains
+/// are the actuator table's), for a result's provenance.
+pub fn tracker_parameters(kind: TrackerKind, balance_gains: &BalanceGains) -> serde_json::Value {
+    use crate::policy::{follow::FollowGains, hybrid::HybridGains};
+    fn json(v: &impl serde::Serialize) -> serde_json::Value {
+        serde_json::to_value(v).unwrap_or(serde_json::Value::Null)
+    }
+    match kind {
+        TrackerKind::Pd => serde_json::json!({ "feed_forward": "stance" }),
+        TrackerKind::Balance | TrackerKind::Tsid => json(balance_gains),
+        TrackerKind::LocoPolicy => serde_json::json!({
+            "policy": "loco-ppo",
+            "follow": json(&FollowGains::default()),
+        }),
+        TrackerKind::Hybrid => {
+            let hybrid = HybridGains::default();
+            serde_json::json!({
+                "policy": "loco-ppo",
+                "follow": json(&hybrid.follow_gains()),
+                "hybrid": json(&hybrid),
+                "balance": json(balance_gains),
+            })
+        }
+    }
+}
+
 /// Builds a tracker of `kind` for `model` at control period `control_dt` (the balance
 /// tracker with its default gains).
 pub fn make_tracker(
@@ -199,7 +225,7 @@ pub fn make_tracker_with_gains(
             crate::policy::follow::LocoFollowTracker::new(
                 crate::policy::vendored::load("loco-ppo")?,
                 model,
-                crate::policy::follow::FollowGains::default(),
+                crate::policy::hybrid::HybridGains::default().follow_gains(),
             )?,
             {
                 let mut b = BalanceTracker::new(model, table, control_dt)?;

@@ -108,6 +108,19 @@ impl RolloutFailure {
         }
     }
 
+    /// Whether the rollout errored (the harness, not the robot, failed): a physics blow-up,
+    /// a generator, setup or metrics error, or a panic. Such a rollout has no metrics.
+    pub fn is_error(&self) -> bool {
+        matches!(
+            self,
+            Self::Diverged { .. }
+                | Self::Generator { .. }
+                | Self::Setup { .. }
+                | Self::Metrics { .. }
+                | Self::Panic { .. }
+        )
+    }
+
     /// A setup failure with this message.
     pub fn setup(message: impl std::fmt::Display) -> Self {
         Self::Setup {

@@ -63,8 +63,17 @@ pub struct RolloutMetrics {
     pub ee_vel_cm_s: f64,
     /// EE orientation error, mean of both hands (deg).
     pub ee_orient_deg: f64,
-    /// Mean horizontal ankle speed in inferred stance, mean of both feet (cm/s).
-    pub foot_slip_cm_s: f64,
+    /// Foot slip from the physics: mean horizontal ankle speed while the sole carries more
+    /// than 5 % of the robot's weight, mean over the feet that had such a tick (cm/s); none
+    /// when neither foot had one.
+    pub foot_slip_cm_s: Option<f64>,
+    /// Foot slip by the paper's inferred-stance rule (ankle below 8 cm and slower than
+    /// 0.1 m/s, so at most 10 cm/s per tick), mean over the feet with a stance tick (cm/s).
+    #[serde(default)]
+    pub foot_slip_inferred_cm_s: Option<f64>,
+    /// Feet without a loaded tick (0-2): left out of `foot_slip_cm_s`, never counted as 0.
+    #[serde(default)]
+    pub feet_without_stance: usize,
     /// Root-relative MPJPE of the execution against the method's own reference (cm); none
     /// for methods without a whole-body reference.
     pub mpjpe_cm: Option<f64>,
@@ -120,6 +129,14 @@ pub struct RolloutResult {
 }
 
 impl RolloutResult {
+    /// Whether the rollout's metrics count: it stayed upright throughout, did not error
+    /// and has metrics.
+    pub fn measured(&self) -> bool {
+        self.upright
+            && self.metrics.is_some()
+            && !self.failure.as_ref().is_some_and(RolloutFailure::is_error)
+    }
+
     /// Whether the rollout fell within `window_s` after a tracker switch.
     pub fn fell_after_switch(&self, window_s: f64) -> bool {
         match (self.fall_time_s, &self.switch_times_s) {
@@ -181,6 +198,10 @@ struct Series {
     target_rot: [Vec<Quaternion<f64>>; 2],
     exec_rot: [Vec<Quaternion<f64>>; 2],
     ankles: [Vec<Vector3<f64>>; 2],
+    /// Measured normal force on each sole (N).
+    sole_force_n: [Vec<f64>; 2],
+    /// The robot's weight (N).
+    weight_n: f64,
     mpjpe: Vec<f64>,
     ref_q: Vec<Vec<f64>>,
     exec_q: Vec<Vec<f64>>,
@@ -189,6 +210,7 @@ struct Series {
 impl Series {
     fn metrics(&self, fps: f64, whole_body: bool) -> Result<RolloutMetrics, metrics::MetricError> {
         let mut m = RolloutMetrics::default();
+        let (mut loaded, mut inferred) = (Vec::new(), Vec::new());
         for h in 0..2 {
             let p = metrics::ee::position_error_cm(&self.target_pos[h], &self.exec_pos[h])?;
             let v = metrics::ee::velocity_error_cm_s(&self.target_pos[h], &self.exec_pos[h], fps)?;
@@ -196,10 +218,20 @@ impl Series {
             m.ee_pos_cm += 0.5 * metrics::aggregate::mean_over_frames("ee pos", &p)?;
             m.ee_vel_cm_s += 0.5 * metrics::aggregate::mean_over_frames("ee vel", &v)?;
             m.ee_orient_deg += 0.5 * metrics::aggregate::mean_over_frames("ee orient", &o)?;
+            let stance =
+                metrics::foot::contact_labels_from_force(&self.sole_force_n[h], self.weight_n)?;
+            match metrics::foot::foot_slip(&self.ankles[h], &stance, fps)? {
+                Some(f) => loaded.push(f.slip_cm_s),
+                None => m.feet_without_stance += 1,
+            }
             let labels = metrics::foot::contact_labels(&self.ankles[h], fps)?;
-            m.foot_slip_cm_s +=
-                0.5 * metrics::foot::foot_slip(&self.ankles[h], &labels, fps)?.slip_cm_s;
+            if let Some(f) = metrics::foot::foot_slip(&self.ankles[h], &labels, fps)? {
+                inferred.push(f.slip_cm_s);
+            }
         }
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        m.foot_slip_cm_s = mean(&loaded);
+        m.foot_slip_inferred_cm_s = mean(&inferred);
         if whole_body {
             m.mpjpe_cm = Some(metrics::aggregate::mean_over_frames("mpjpe", &self.mpjpe)?);
             let jr = metrics::pose::joint_rotation_error_deg(&self.ref_q, &self.exec_q)?;
@@ -458,7 +490,10 @@ fn rollout_inner(
     let mut next_boundary: i64 = 0;
     let mut look_ahead: Vec<[Vector3<f64>; 2]> = Vec::new();
     let mut gen_wall = 0.0;
-    let mut series = Series::default();
+    let mut series = Series {
+        weight_n: model.total_mass() * 9.81,
+        ..Series::default()
+    };
     let mut gripper_next = 0usize;
     let events = &scenario.gripper;
 
@@ -578,6 +613,7 @@ fn rollout_inner(
             series.target_rot[h].push(quat(&tgt[h].rotation));
             series.exec_rot[h].push(quat(&exec[h].rotation));
             series.ankles[h].push(sim.link_pose(ankles[h]).translation.vector);
+            series.sole_force_n[h].push(measured.feet[h].normal_force_n.max(0.0));
         }
         if direct.is_none() {
             series.mpjpe.push(frame_mpjpe_root_relative_cm(

@@ -47,6 +47,12 @@ pub struct HybridGains {
     pub settle_s: f64,
     /// See [`Self::settle_s`].
     pub stance_share: f64,
+    /// The walking tracker's arrival distance ([`super::follow::FollowGains::arrive_m`])
+    /// under the hybrid (m): wider than the policy's own, since the arms' world-frame
+    /// correction ([`Self::reach`]) makes up what is left, and a robot that keeps stepping
+    /// to within 4 cm reaches the stance tracker only after the arrive timeout, in
+    /// mid-manipulation.
+    pub walk_arrive_m: f64,
     /// Both trackers' arm targets re-solved for world-frame hands ([`super::reach`]) from the
     /// first walk on (faded in over `blend_s`): the offset a walk leaves is made up by the
     /// arms. `None` leaves them on the reference's joints, as before any walk.
@@ -64,7 +70,19 @@ impl Default for HybridGains {
             arrive_timeout_s: 3.0,
             settle_s: 0.3,
             stance_share: 0.2,
+            walk_arrive_m: 0.08,
             reach: Some(super::reach::ReachGains::default()),
+        }
+    }
+}
+
+impl HybridGains {
+    /// The gains of the walking tracker under the hybrid: the policy's defaults with
+    /// [`Self::walk_arrive_m`].
+    pub fn follow_gains(&self) -> super::follow::FollowGains {
+        super::follow::FollowGains {
+            arrive_m: self.walk_arrive_m,
+            ..super::follow::FollowGains::default()
         }
     }
 }

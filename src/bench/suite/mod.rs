@@ -12,6 +12,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::bench::provenance::Provenance;
 use crate::deploy::{run_rollout, RolloutResult, RolloutSetup, Variant};
 use crate::robot::{ActuatorTable, RobotModel};
 use crate::scenario::{find_scenario, Scenario};
@@ -28,11 +29,16 @@ pub use summary::{
     SwitchSummary, FALL_AFTER_SWITCH_S, METRICS,
 };
 
+/// The control rate of every suite rollout (Hz).
+pub const CONTROL_HZ: f64 = 50.0;
+
 /// Wall-time figures of a run (kept out of the deterministic files).
 #[derive(Debug, Clone, Serialize)]
 pub struct SuiteTiming {
     /// Threads used.
     pub threads: usize,
+    /// The CPU (`/proc/cpuinfo`'s model name; "unknown" elsewhere).
+    pub cpu_model: String,
     /// Wall time of the whole suite (s).
     pub wall_s: f64,
     /// Rollouts per wall second.
@@ -142,7 +148,7 @@ pub fn run_suite(
                     scenario: sc,
                     variant: &variants[vi],
                     seed: rollout_seed(spec.seed, &sc.name, i),
-                    control_hz: 50.0,
+                    control_hz: CONTROL_HZ,
                 };
                 let mut r = run_rollout_caught(&setup, i);
                 let feature = match (&encoder, &reference_features[si]) {
@@ -172,7 +178,7 @@ pub fn run_suite(
                     let exec: Vec<Vec<f64>> = rollouts
                         .iter()
                         .zip(&features)
-                        .filter(|(r, _)| in_cell(r))
+                        .filter(|(r, _)| in_cell(r) && r.measured())
                         .filter_map(|(_, f)| f.clone())
                         .collect();
                     let refs = vec![reference.clone(); exec.len()];
@@ -199,6 +205,7 @@ pub fn run_suite(
     let sim_s: f64 = rollouts.iter().map(|r| r.sim_seconds).sum();
     let timing = SuiteTiming {
         threads: pool.current_num_threads(),
+        cpu_model: cpu_model(),
         wall_s,
         rollouts_per_s: total as f64 / wall_s.max(1e-9),
         sim_s_per_wall_s: sim_s / wall_s.max(1e-9),
@@ -209,10 +216,78 @@ pub fn run_suite(
             suite: spec.clone(),
             version: env!("CARGO_PKG_VERSION").into(),
             cells,
+            provenance: Some(suite_provenance(spec, &scenarios, &variants, &sim)),
         },
         rollouts,
         timing,
     })
+}
+
+/// The CPU's model name (Linux `/proc/cpuinfo`), for timing figures.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The provenance of a suite run: the checkout, the files it reads (robot, scenarios and
+/// their clips, checkpoint, encoder, policies) and every resolved parameter. The suite file
+/// itself is added by whoever read it ([`Provenance::add_file`]).
+pub fn suite_provenance(
+    spec: &SuiteSpec,
+    scenarios: &[Scenario],
+    variants: &[Variant],
+    sim: &SimConfig,
+) -> Provenance {
+    use crate::deploy::ReferenceSource;
+    let mut p = Provenance::of_checkout();
+    p.add_file(&crate::robot::g1_urdf_path());
+    p.add_file(&crate::robot::g1_model_dir().join("g1_29dof.toml"));
+    for sc in scenarios {
+        p.add_file(&sc.file);
+        let dir = sc.file.parent().unwrap_or(Path::new("."));
+        if let Some(m) = &sc.motion {
+            p.add_file(&dir.join(&m.file));
+        }
+        if let Some(e) = &sc.ee_trajectory {
+            p.add_file(&dir.join(e));
+        }
+    }
+    if variants
+        .iter()
+        .any(|v| matches!(v.source, ReferenceSource::Wbumi { .. }))
+    {
+        p.add_dir(&crate::generator::wbumi::default_checkpoint_dir());
+        p.add_parameters(
+            "generator.ode_steps",
+            &crate::generator::wbumi::infer::ODE_STEPS,
+        );
+    }
+    if scenarios.iter().any(|s| s.motion.is_some()) {
+        p.add_dir(&crate::fid::default_encoder_dir());
+    }
+    if spec.trackers.iter().any(|t| !t.policy_files().is_empty()) {
+        p.add_dir(&crate::policy::vendored::holosoma_dir());
+    }
+    p.add_parameters("physics", sim);
+    p.add_parameters("control_hz", &CONTROL_HZ);
+    for v in variants {
+        p.add_parameters(&format!("variants.{}", v.name), v);
+    }
+    let gains = spec.balance_gains.clone().unwrap_or_default();
+    for &t in &spec.trackers {
+        p.add_parameters(
+            &format!("trackers.{}", t.name()),
+            &crate::control::tracker_parameters(t, &gains),
+        );
+    }
+    p
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SuiteError> {

@@ -84,6 +84,12 @@ fn distinct<'a>(
     out
 }
 
+/// Whether every rollout of the cell stayed upright and was measured (only such cells are
+/// ranked: a rollout that fell or errored is not in the means).
+fn all_measured(c: &CellSummary) -> bool {
+    c.measured == c.rollouts && c.rollouts > 0
+}
+
 fn success_cell(r: &crate::metrics::aggregate::SuccessRate) -> String {
     format!(
         "{:.0}% [{:.0}, {:.0}]",
@@ -103,9 +109,10 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
     let _ = writeln!(s, "# wbumi bench: suite `{}`\n", spec.name);
     let _ = writeln!(
         s,
-        "{} rollouts per cell; physics `{}`, trackers {}, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks (up to a fall), then mean ± sample std across rollouts; lowest mean in bold. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none). Where a scenario has a recorded motion, FID compares the clip features (frozen encoder `models/fid`) of the rollouts' executed motions with the clip's (a point mass: FID = ‖μ − f_clip‖² + tr Σ).\n",
+        "{} rollouts per cell; physics `{}`, trackers {}, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks, then mean ± sample std across the rollouts that stayed upright and did not error; each cell gives that n / rollouts. A rollout that fell is in the Fell row and in no mean. The lowest mean is bold only among the cells where every rollout was measured. Foot slip (loaded sole): horizontal ankle speed while the sole carries more than 5 % of the robot's weight (the contact forces); the paper's rule (ankle below 8 cm and slower than 0.1 m/s, which caps it at 10 cm/s) is the row below; a foot that was never in stance is left out, not counted as 0. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none). Where a scenario has a recorded motion, FID compares the clip features (frozen encoder `models/fid`) of the rollouts' executed motions with the clip's (a point mass: FID = ‖μ − f_clip‖² + tr Σ).\n",
         spec.rollouts, spec.physics, trackers_label(spec), spec.seed, summary.version
     );
+    provenance_header(&mut s, summary);
     let all: Vec<&CellSummary> = summary.cells.iter().collect();
     let trackers = distinct(&all, |c| c.tracker.as_str());
     for tracker in &trackers {
@@ -137,11 +144,55 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
     if let Some(t) = timing {
         let _ = writeln!(
             s,
-            "\nWall time {:.1} s on {} threads: {:.2} rollouts/s, {:.1} simulated s per wall s (timing.json).",
-            t.wall_s, t.threads, t.rollouts_per_s, t.sim_s_per_wall_s
+            "\nWall time {:.1} s on {} threads ({}): {:.2} rollouts/s, {:.1} simulated s per wall s (timing.json).",
+            t.wall_s, t.threads, t.cpu_model, t.rollouts_per_s, t.sim_s_per_wall_s
         );
     }
     s
+}
+
+/// The commit, the input files (short sha256) and the count of resolved parameters.
+fn provenance_header(s: &mut String, summary: &SuiteSummary) {
+    let Some(p) = &summary.provenance else {
+        s.push_str("Provenance: not recorded (a summary from before it was).\n\n");
+        return;
+    };
+    let commit = p
+        .commit
+        .as_deref()
+        .map_or("(no git checkout)".to_string(), |c| {
+            c.chars().take(12).collect()
+        });
+    let dirty = match p.dirty {
+        Some(true) => " with uncommitted changes",
+        Some(false) => " (clean)",
+        None => "",
+    };
+    let _ = writeln!(
+        s,
+        "Provenance: commit `{commit}`{dirty}; {} resolved parameters (defaults included) in `summary.json`; inputs (sha256, first 12):\n",
+        p.parameters.len()
+    );
+    for (path, hash) in &p.inputs {
+        let h: String = hash.chars().take(12).collect();
+        let _ = writeln!(s, "- `{path}` `{h}`");
+    }
+    s.push('\n');
+    let paper = serde_json::json!(crate::deploy::PAPER_GENERATOR_LATENCY_S);
+    let delayed: Vec<String> = p
+        .parameters
+        .iter()
+        .filter(|(k, v)| k.starts_with("variants.") && k.ends_with(".latency_s") && **v == paper)
+        .map(|(k, _)| format!("`{}`", &k["variants.".len()..k.len() - ".latency_s".len()]))
+        .collect();
+    if !delayed.is_empty() {
+        let _ = writeln!(
+            s,
+            "Replan latency of {}: simulated, {:.0} ms, the paper's figure (RTX 4090), not measured here; the generator's measured wall time per call is in `timing.json`.\n",
+            delayed.join(", "),
+            1e3 * crate::deploy::PAPER_GENERATOR_LATENCY_S
+        );
+    }
 }
 
 /// One scenario's table under one tracker: metric rows, variant columns, then FID, success,
@@ -157,21 +208,36 @@ fn scenario_section(s: &mut String, tracker: &str, sc: &str, cells: &[&CellSumma
         s.push_str("---:|");
     }
     s.push('\n');
+    // bold: the lowest mean among the cells where every rollout stayed up and was measured
+    let full: Vec<bool> = cells.iter().map(|c| all_measured(c)).collect();
+    let comparable = full.iter().filter(|&&f| f).count() > 1;
     for (key, label) in METRICS {
         let best = cells
             .iter()
-            .filter_map(|c| c.metrics.get(key).cloned().flatten().map(|m| m.mean))
+            .zip(&full)
+            .filter(|(_, &f)| f)
+            .filter_map(|(c, _)| c.metrics.get(key).cloned().flatten().map(|m| m.mean))
             .fold(f64::INFINITY, f64::min);
         let _ = write!(s, "| {label} |");
-        for c in cells {
+        for (c, &f) in cells.iter().zip(&full) {
             match c.metrics.get(key).cloned().flatten() {
-                Some(m) if m.mean == best && cells.len() > 1 => {
-                    let _ = write!(s, " **{:.2} ± {:.2}** |", m.mean, m.std_sample);
+                Some(m) if f && comparable && m.mean == best => {
+                    let _ = write!(
+                        s,
+                        " **{:.2} ± {:.2}** ({}/{}) |",
+                        m.mean, m.std_sample, m.n, c.rollouts
+                    );
                 }
                 Some(m) => {
-                    let _ = write!(s, " {:.2} ± {:.2} |", m.mean, m.std_sample);
+                    let _ = write!(
+                        s,
+                        " {:.2} ± {:.2} ({}/{}) |",
+                        m.mean, m.std_sample, m.n, c.rollouts
+                    );
                 }
-                None => s.push_str(" -- |"),
+                None => {
+                    let _ = write!(s, " -- (0/{}) |", c.rollouts);
+                }
             }
         }
         s.push('\n');
@@ -179,10 +245,12 @@ fn scenario_section(s: &mut String, tracker: &str, sc: &str, cells: &[&CellSumma
     if cells.iter().any(|c| c.fid.is_some()) {
         let best = cells
             .iter()
-            .filter_map(|c| c.fid)
+            .zip(&full)
+            .filter(|(_, &f)| f)
+            .filter_map(|(c, _)| c.fid)
             .fold(f64::INFINITY, f64::min);
         s.push_str("| FID vs the recorded motion |");
-        for c in cells {
+        for (c, &f) in cells.iter().zip(&full) {
             let fmt = |f: f64| {
                 if f < 1e-3 {
                     format!("{f:.1e}")
@@ -191,13 +259,15 @@ fn scenario_section(s: &mut String, tracker: &str, sc: &str, cells: &[&CellSumma
                 }
             };
             match c.fid {
-                Some(f) if f == best && cells.len() > 1 => {
-                    let _ = write!(s, " **{}** |", fmt(f));
+                Some(v) if f && comparable && v == best => {
+                    let _ = write!(s, " **{}** ({}/{}) |", fmt(v), c.measured, c.rollouts);
                 }
-                Some(f) => {
-                    let _ = write!(s, " {} |", fmt(f));
+                Some(v) => {
+                    let _ = write!(s, " {} ({}/{}) |", fmt(v), c.measured, c.rollouts);
                 }
-                None => s.push_str(" -- |"),
+                None => {
+                    let _ = write!(s, " -- ({}/{}) |", c.measured, c.rollouts);
+                }
             }
         }
         s.push('\n');
@@ -215,11 +285,30 @@ fn scenario_section(s: &mut String, tracker: &str, sc: &str, cells: &[&CellSumma
             100.0 * r.ci95_high
         );
     }
-    let _ = write!(s, "\n| Upright |");
+    s.push('\n');
+    let _ = write!(s, "| Fell |");
     for c in cells {
-        let _ = write!(s, " {}/{} |", c.upright.successes, c.upright.n);
+        let _ = write!(s, " {}/{} |", c.fell, c.rollouts);
     }
-    s.push_str("\n\n");
+    let _ = write!(s, "\n| Errored |");
+    for c in cells {
+        let n: usize = c.errored.values().sum();
+        if n == 0 {
+            let _ = write!(s, " 0/{} |", c.rollouts);
+        } else {
+            let why: Vec<String> = c.errored.iter().map(|(k, n)| format!("{k} ×{n}")).collect();
+            let _ = write!(s, " {n}/{} ({}) |", c.rollouts, why.join(", "));
+        }
+    }
+    s.push('\n');
+    if cells.iter().any(|c| c.feet_without_stance > 0) {
+        let _ = write!(s, "| Feet never loaded (left out of foot slip) |");
+        for c in cells {
+            let _ = write!(s, " {} |", c.feet_without_stance);
+        }
+        s.push('\n');
+    }
+    s.push('\n');
     let fails: Vec<String> = cells
         .iter()
         .filter(|c| !c.failures.is_empty())

@@ -118,14 +118,19 @@ pub fn suite_dir() -> PathBuf {
 }
 
 impl SuiteSpec {
-    /// Loads a suite by name (`scenarios/suites/<name>.toml`) or path.
-    pub fn find(name_or_path: &str) -> Result<Self, SuiteError> {
+    /// The file [`Self::find`] reads for `name_or_path`.
+    pub fn file_of(name_or_path: &str) -> PathBuf {
         let p = Path::new(name_or_path);
-        let file = if p.extension().is_some_and(|e| e == "toml") {
+        if p.extension().is_some_and(|e| e == "toml") {
             p.to_path_buf()
         } else {
             suite_dir().join(format!("{name_or_path}.toml"))
-        };
+        }
+    }
+
+    /// Loads a suite by name (`scenarios/suites/<name>.toml`) or path.
+    pub fn find(name_or_path: &str) -> Result<Self, SuiteError> {
+        let file = Self::file_of(name_or_path);
         let text = std::fs::read_to_string(&file).map_err(|e| SuiteError::File {
             file: file.clone(),
             message: e.to_string(),

@@ -13,11 +13,12 @@ use crate::deploy::{RolloutResult, Variant};
 use crate::metrics::aggregate::{SuccessRate, Summary};
 
 /// The metrics of the report, in table order: (key, row label).
-pub const METRICS: [(&str, &str); 6] = [
+pub const METRICS: [(&str, &str); 7] = [
     ("ee_pos_cm", "EE pos. (cm)"),
     ("ee_vel_cm_s", "EE vel. (cm/s)"),
     ("ee_orient_deg", "EE orient. (deg)"),
-    ("foot_slip_cm_s", "Foot slip (cm/s)"),
+    ("foot_slip_cm_s", "Foot slip, loaded sole (cm/s)"),
+    ("foot_slip_inferred_cm_s", "Foot slip, paper's rule (cm/s)"),
     ("mpjpe_cm", "Root-rel. MPJPE (cm)"),
     ("joint_rot_deg", "Joint rot. err. (deg)"),
 ];
@@ -59,9 +60,24 @@ pub struct CellSummary {
     pub success: SuccessRate,
     /// Stayed upright throughout.
     pub upright: SuccessRate,
-    /// Per metric: mean ± std over the rollouts that produced it (none where no rollout did,
-    /// or the metric does not apply).
+    /// Per metric: mean ± std over the [`Self::measured`] rollouts that produced it (none
+    /// where no rollout did, or the metric does not apply). A rollout that fell is not in it:
+    /// its figures up to the fall would rank a fall as good tracking.
     pub metrics: BTreeMap<String, Option<Summary>>,
+    /// Rollouts the metrics and the FID are over: upright throughout, no error.
+    #[serde(default)]
+    pub measured: usize,
+    /// Rollouts that fell.
+    #[serde(default)]
+    pub fell: usize,
+    /// Rollouts that errored (physics blow-up, generator, setup or metrics error, panic),
+    /// by kind; they have no metrics.
+    #[serde(default)]
+    pub errored: BTreeMap<String, usize>,
+    /// Feet without a loaded tick, summed over the measured rollouts: left out of the
+    /// loaded-sole foot slip, never counted as 0.
+    #[serde(default)]
+    pub feet_without_stance: usize,
     /// Failure reasons (first word group) and their counts.
     pub failures: BTreeMap<String, usize>,
     /// FID of the executed whole-body motions of the cell's rollouts against the scenario's
@@ -82,6 +98,10 @@ pub struct SuiteSummary {
     pub version: String,
     /// One entry per tracker × scenario × variant, in suite order.
     pub cells: Vec<CellSummary>,
+    /// What made it: commit, input files' sha256, resolved parameters (none in a summary
+    /// written before provenance was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provenance: Option<crate::bench::provenance::Provenance>,
 }
 
 fn metric_value(r: &RolloutResult, key: &str) -> Option<f64> {
@@ -90,7 +110,8 @@ fn metric_value(r: &RolloutResult, key: &str) -> Option<f64> {
         "ee_pos_cm" => Some(m.ee_pos_cm),
         "ee_vel_cm_s" => Some(m.ee_vel_cm_s),
         "ee_orient_deg" => Some(m.ee_orient_deg),
-        "foot_slip_cm_s" => Some(m.foot_slip_cm_s),
+        "foot_slip_cm_s" => m.foot_slip_cm_s,
+        "foot_slip_inferred_cm_s" => m.foot_slip_inferred_cm_s,
         "mpjpe_cm" => m.mpjpe_cm,
         "joint_rot_deg" => m.joint_rot_deg,
         _ => None,
@@ -108,20 +129,30 @@ pub fn summarize_cell(
     let n = rollouts.len();
     let successes = rollouts.iter().filter(|r| r.success).count();
     let upright = rollouts.iter().filter(|r| r.upright).count();
+    let measured: Vec<&RolloutResult> = rollouts.iter().copied().filter(|r| r.measured()).collect();
     let mut metrics = BTreeMap::new();
     for (key, _) in METRICS {
-        let vals: Vec<f64> = rollouts
+        let vals: Vec<f64> = measured
             .iter()
             .filter_map(|r| metric_value(r, key))
             .collect();
         metrics.insert(key.to_string(), Summary::of("metric", &vals).ok());
     }
     let mut failures = BTreeMap::new();
+    let mut errored = BTreeMap::new();
     for r in rollouts {
         if let Some(f) = &r.failure {
             *failures.entry(f.class().to_string()).or_insert(0) += 1;
+            if f.is_error() {
+                *errored.entry(f.class().to_string()).or_insert(0) += 1;
+            }
         }
     }
+    let feet_without_stance = measured
+        .iter()
+        .filter_map(|r| r.metrics.as_ref())
+        .map(|m| m.feet_without_stance)
+        .sum();
     let rate = |k| SuccessRate::new(k, n).expect("n > 0");
     let switched: Vec<usize> = rollouts
         .iter()
@@ -147,6 +178,10 @@ pub fn summarize_cell(
         upright: rate(upright),
         fid: None,
         metrics,
+        measured: measured.len(),
+        fell: rollouts.iter().filter(|r| r.fall_time_s.is_some()).count(),
+        errored,
+        feet_without_stance,
         failures,
         switches,
     }
@@ -356,6 +391,7 @@ mod tests {
             suite: spec,
             version: "0".into(),
             cells: vec![c.clone()],
+            provenance: None,
         };
         assert!(compare(&base, &base, &Tolerance::default())
             .iter()
@@ -385,7 +421,90 @@ mod tests {
             .iter()
             .any(|d| d.regression));
         let md = super::super::report_markdown(&base, None);
-        assert!(md.contains("| EE pos. (cm) | 2.00 ± 1.41 |"), "{md}");
+        assert!(md.contains("| EE pos. (cm) | 2.00 ± 1.41 (2/2) |"), "{md}");
         assert!(super::super::scenario_plot_svg(&base, "pd", "s").starts_with("<svg"));
+    }
+
+    #[test]
+    fn a_fall_is_in_no_mean_and_a_cell_with_falls_is_never_bold() {
+        let v = Variant::named("ik").unwrap();
+        // `ik`: two upright rollouts at 4 cm; `falls`: one at 3 cm upright, and a fall whose
+        // figures up to the fall (0.5 cm) would otherwise win
+        let steady = [result("ik", 0, 4.0, true), result("ik", 1, 4.0, true)];
+        let mut fell = result("falls", 1, 0.5, false);
+        fell.upright = false;
+        fell.fall_time_s = Some(1.2);
+        fell.failure = Some(crate::deploy::RolloutFailure::Fell {
+            time_s: 1.2,
+            pelvis_m: 0.4,
+            tilt_deg: 50.0,
+        });
+        let mut errored = result("falls", 2, 0.1, false);
+        errored.metrics = None;
+        errored.completed = false;
+        errored.failure = Some(crate::deploy::RolloutFailure::Panic {
+            message: "boom".into(),
+        });
+        let falls = [result("falls", 0, 3.0, true), fell, errored];
+        let a = summarize_cell("s", &v, TrackerKind::Pd, &steady.iter().collect::<Vec<_>>());
+        let mut b = summarize_cell("s", &v, TrackerKind::Pd, &falls.iter().collect::<Vec<_>>());
+        b.label = "Falls".into();
+        b.variant = "falls".into();
+        assert_eq!((b.measured, b.fell, b.rollouts), (1, 1, 3));
+        assert_eq!(b.errored["panic"], 1);
+        let ee = b.metrics["ee_pos_cm"].unwrap();
+        assert_eq!(
+            (ee.mean, ee.n),
+            (3.0, 1),
+            "the fall's 0.5 cm is not in the mean"
+        );
+        let spec = SuiteSpec {
+            name: "t".into(),
+            scenarios: vec!["s".into()],
+            variants: vec!["ik".into(), "falls".into()],
+            rollouts: 3,
+            seed: 0,
+            physics: "fast".into(),
+            trackers: vec![TrackerKind::Pd],
+            tracker: None,
+            balance_gains: None,
+            tolerance: Tolerance::default(),
+        };
+        let summary = SuiteSummary {
+            suite: spec,
+            version: "0".into(),
+            cells: vec![a.clone(), b.clone()],
+            provenance: None,
+        };
+        let md = super::super::report_markdown(&summary, None);
+        // 3.0 < 4.0, but the cell with a fall is not ranked: no bold anywhere
+        assert!(
+            md.contains("| EE pos. (cm) | 4.00 ± 0.00 (2/2) | 3.00 ± 0.00 (1/3) |"),
+            "{md}"
+        );
+        assert!(!md.contains("**"), "{md}");
+        assert!(md.contains("| Fell | 0/2 | 1/3 |"), "{md}");
+        assert!(md.contains("| Errored | 0/2 | 1/3 (panic ×1) |"), "{md}");
+        // two fully measured cells: the lower one is bold
+        let mut c = a.clone();
+        c.variant = "other".into();
+        c.metrics.insert(
+            "ee_pos_cm".into(),
+            Some(Summary {
+                mean: 5.0,
+                ..a.metrics["ee_pos_cm"].unwrap()
+            }),
+        );
+        let both = SuiteSummary {
+            cells: vec![a, c, b],
+            ..summary
+        };
+        let md = super::super::report_markdown(&both, None);
+        assert!(
+            md.contains(
+                "| EE pos. (cm) | **4.00 ± 0.00** (2/2) | 5.00 ± 0.00 (2/2) | 3.00 ± 0.00 (1/3) |"
+            ),
+            "{md}"
+        );
     }
 }

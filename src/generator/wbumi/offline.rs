@@ -97,18 +97,23 @@ fn clip_figures(
     }
     let mean = |v: &[f64]| metrics::aggregate::mean_over_frames("offline", v).ok();
     let mut f = [0.0; 6];
+    let mut slip = Vec::new();
     for h in 0..2 {
         f[0] += 0.5 * mean(&metrics::ee::position_error_cm(&hp[0][h], &hp[1][h]).ok()?)?;
         f[1] +=
             0.5 * mean(&metrics::ee::velocity_error_cm_s(&hp[0][h], &hp[1][h], fps).ok()?)? / 100.0;
         f[2] += 0.5 * mean(&metrics::ee::orientation_error_deg(&hq[0][h], &hq[1][h]).ok()?)?;
         let labels = metrics::foot::contact_labels(&ankles[h], fps).ok()?;
-        f[3] += 0.5
-            * metrics::foot::foot_slip(&ankles[h], &labels, fps)
-                .ok()?
-                .slip_cm_s
-            / 100.0;
+        // a foot with no stance frame has no slip to count (the mean is over the others)
+        if let Some(fs) = metrics::foot::foot_slip(&ankles[h], &labels, fps).ok()? {
+            slip.push(fs.slip_cm_s / 100.0);
+        }
     }
+    f[3] = if slip.is_empty() {
+        f64::NAN
+    } else {
+        slip.iter().sum::<f64>() / slip.len() as f64
+    };
     let qa: Vec<Vec<f64>> = gt.iter().map(|c| c.q.clone()).collect();
     let qb: Vec<Vec<f64>> = generated.iter().map(|c| c.q.clone()).collect();
     f[4] = mean(&metrics::pose::joint_rotation_error_deg(&qa, &qb).ok()?)?;
@@ -173,6 +178,7 @@ pub fn evaluate(
         ..Default::default()
     };
     let mut sums = [0.0; 6];
+    let mut foot_clips = 0usize;
     let (mut gen_set, mut gt_set) = (Vec::new(), Vec::new());
     for (i, c) in clips.iter().enumerate() {
         let Ok(generated) = autoregressive(generator, c, mode, i as u64) else {
@@ -184,8 +190,12 @@ pub fn evaluate(
         let gt = &c.frames[HISTORY..HISTORY + generated.len()];
         if let Some(f) = clip_figures(model, gt, &generated, fps) {
             for k in 0..6 {
+                if k == 3 && f[k].is_nan() {
+                    continue; // neither foot of this clip had a stance frame
+                }
                 sums[k] += f[k];
             }
+            foot_clips += usize::from(!f[3].is_nan());
             row.clips += 1;
             row.frames += generated.len();
             gt_set.push(gt.to_vec());
@@ -197,7 +207,7 @@ pub fn evaluate(
     row.ee_pos_cm = sums[0] / n;
     row.ee_vel_m_s = sums[1] / n;
     row.ee_orient_deg = sums[2] / n;
-    row.foot_vel_m_s = sums[3] / n;
+    row.foot_vel_m_s = sums[3] / foot_clips.max(1) as f64;
     row.joint_rot_deg = sums[4] / n;
     row.joint_pos_m = sums[5] / n;
     row
@@ -243,7 +253,7 @@ pub fn reference_foot_velocity(model: &RobotModel, clips: &[ClipKinematics], fps
                 .map(|f| model.forward_kinematics(f).poses[l].translation.vector)
                 .collect();
             if let Ok(lab) = metrics::foot::contact_labels(&a, fps) {
-                if let Ok(fs) = metrics::foot::foot_slip(&a, &lab, fps) {
+                if let Ok(Some(fs)) = metrics::foot::foot_slip(&a, &lab, fps) {
                     s += fs.slip_cm_s / 100.0;
                     n += 1;
                 }
