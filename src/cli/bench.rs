@@ -49,10 +49,15 @@ pub struct BenchArgs {
 /// `wbumi compare`.
 #[derive(clap::Args)]
 pub struct CompareArgs {
-    /// Baseline.
+    /// Baseline (with --paired: the one result whose variants are compared).
     baseline: PathBuf,
-    /// New results.
-    new: PathBuf,
+    /// New results (not with --paired).
+    #[arg(required_unless_present = "paired", conflicts_with = "paired")]
+    new: Option<PathBuf>,
+    /// Compare variant B against variant A in one result (its rollouts.csv), per scenario ×
+    /// tracker, on the rollouts (same seeds) where both stayed upright.
+    #[arg(long, num_args = 2, value_names = ["A", "B"])]
+    paired: Vec<String>,
 }
 
 /// Runs `wbumi bench`.
@@ -171,7 +176,13 @@ pub fn compare(args: CompareArgs) -> Result<()> {
             p
         }
     };
-    let (bp, np) = (path(args.baseline), path(args.new));
+    if let [a, b] = args.paired.as_slice() {
+        return compare_paired(&args.baseline, a, b);
+    }
+    let new = args
+        .new
+        .context("compare needs a second result (or --paired A B)")?;
+    let (bp, np) = (path(args.baseline), path(new));
     let base = bs::read_summary(&bp)?;
     let new = bs::read_summary(&np)?;
     print_provenance_differences(&base, &new);
@@ -183,6 +194,44 @@ pub fn compare(args: CompareArgs) -> Result<()> {
             "{n} regressions of {} against {}",
             np.display(),
             bp.display()
+        );
+    }
+    Ok(())
+}
+
+/// `wbumi compare RESULT --paired A B`.
+fn compare_paired(result: &Path, a: &str, b: &str) -> Result<()> {
+    let csv = if result.is_dir() {
+        result.join("rollouts.csv")
+    } else {
+        result.to_path_buf()
+    };
+    let rows = bs::read_rollouts_csv(&csv)?;
+    for v in [a, b] {
+        if !rows.iter().any(|r| r.variant == v) {
+            bail!("{}: no rollouts of variant {v:?}", csv.display());
+        }
+    }
+    let deltas = bs::paired_compare(&rows, a, b);
+    println!("`{b}` against `{a}` on the rollouts (same seeds) where both stayed upright; difference = {b} - {a}, 95 % interval");
+    println!(
+        "{:11} {:14} {:24} {:>9} {:>10} {:>10} {:>18}",
+        "tracker", "scenario", "metric", "pairs", a, b, "difference"
+    );
+    for d in deltas {
+        let ci = d
+            .ci95_half_width
+            .map_or(String::new(), |h| format!(" ± {h:.3}"));
+        println!(
+            "{:11} {:14} {:24} {:>5}/{:<3} {:10.3} {:10.3} {:>+10.3}{ci}",
+            d.tracker,
+            d.scenario,
+            d.metric,
+            d.pairs,
+            d.rollouts,
+            d.mean_a,
+            d.mean_b,
+            d.mean_difference
         );
     }
     Ok(())

@@ -18,10 +18,12 @@ use crate::robot::{ActuatorTable, RobotModel};
 use crate::scenario::{find_scenario, Scenario};
 use crate::sim::SimConfig;
 
+mod paired;
 mod report;
 mod spec;
 mod summary;
 
+pub use paired::{paired_compare, read_rollouts_csv, PairedDelta, RolloutRow};
 pub use report::{report_markdown, scenario_plot_svg, PAPER_SHELF_TABLE};
 pub use spec::{rollout_seed, suite_dir, SuiteError, SuiteSpec, Tolerance};
 pub use summary::{
