@@ -136,6 +136,8 @@ pub fn run_suite(
             e.clip_embedding(&frames).ok()
         })
         .collect();
+    // before the rollouts: the files as they were read, not as they are after an hour
+    let provenance = suite_provenance(spec, &scenarios, &variants, &sim);
     let clock = Instant::now();
     let run: Vec<(RolloutResult, Option<Vec<f64>>)> = pool.install(|| {
         jobs.par_iter()
@@ -218,7 +220,7 @@ pub fn run_suite(
             suite: spec.clone(),
             version: env!("CARGO_PKG_VERSION").into(),
             cells,
-            provenance: Some(suite_provenance(spec, &scenarios, &variants, &sim)),
+            provenance: Some(provenance),
         },
         rollouts,
         timing,

@@ -235,9 +235,11 @@ fn scenario_section(s: &mut String, tracker: &str, sc: &str, cells: &[&CellSumma
                         m.mean, m.std_sample, m.n, c.rollouts
                     );
                 }
-                None => {
+                // no rollout measured; or measured, and the metric does not apply
+                None if c.measured == 0 => {
                     let _ = write!(s, " -- (0/{}) |", c.rollouts);
                 }
+                None => s.push_str(" -- |"),
             }
         }
         s.push('\n');
