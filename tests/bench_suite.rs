@@ -61,6 +61,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
+        latency: Default::default(),
     };
     let a = run_suite(&spec, &model, &table, 1, &|_, _| {}).unwrap();
     let b = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
@@ -178,6 +179,7 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
         tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
+        latency: Default::default(),
     };
     let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
     // over the rollouts that stayed up: a cell whose rollouts all fell has none
@@ -322,6 +324,7 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
         tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
+        latency: Default::default(),
     };
     for (spec, field) in [
         (
@@ -375,6 +378,7 @@ fn a_suite_of_two_trackers_runs_every_cell_under_each() {
         tracker: None,
         balance_gains: None,
         tolerance: Tolerance::default(),
+        latency: Default::default(),
     };
     let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
     let cells: Vec<(&str, &str)> = run

@@ -44,6 +44,11 @@ pub struct BenchArgs {
     /// them (`balance`, `tsid`, `hybrid`).
     #[arg(long)]
     balance_gains: Option<PathBuf>,
+    /// The generator's replan latency in the loop: `paper` (104 ms, simulated,
+    /// deterministic) or `measured` (each call's wall time here; not reproducible bit for
+    /// bit). Default: the suite's.
+    #[arg(long, value_enum)]
+    latency: Option<bs::Latency>,
 }
 
 /// `wbumi compare`.
@@ -69,6 +74,9 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     }
     if let Some(n) = args.rollouts {
         spec.rollouts = n;
+    }
+    if let Some(l) = args.latency {
+        spec.latency = l;
     }
     if !args.variants.is_empty() {
         spec.variants = args.variants.clone();

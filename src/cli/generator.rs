@@ -178,6 +178,10 @@ pub struct OfflineArgs {
     /// FID encoder folder (default: models/fid).
     #[arg(long)]
     fid_encoder: Option<PathBuf>,
+    /// Protocols, each a set of rows: `paper` (2 primitives from the clip's history at every
+    /// window, the paper's table) and `long` (one autoregressive rollout per clip).
+    #[arg(long, num_args = 1.., value_enum, default_values_t = [wbumi::generator::wbumi::offline::Protocol::Paper, wbumi::generator::wbumi::offline::Protocol::Long])]
+    protocol: Vec<wbumi::generator::wbumi::offline::Protocol>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -238,6 +242,7 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         max_seconds,
         out,
         fid_encoder,
+        protocol,
         json,
     } = args;
     use wbumi::generator::wbumi::{data as wd, offline, WbumiGenerator};
@@ -311,42 +316,48 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
             None
         }
     };
-    for (cond, la, mode) in [
-        ("w/o look-ahead", false, OracleMode::None),
-        ("full", true, OracleMode::None),
-        ("EE+root (oracle)", true, OracleMode::Root),
-        ("EE+root+feet (oracle)", true, OracleMode::RootFeet),
-    ] {
-        let g = WbumiGenerator::load(&dir, &model, la)?;
-        if mode != OracleMode::None && !g.has_oracle_inputs() {
-            eprintln!("  {cond}: the checkpoint has no oracle inputs; left out");
-            continue;
+    for &p in &protocol {
+        for (cond, la, mode) in [
+            ("w/o look-ahead", false, OracleMode::None),
+            ("full", true, OracleMode::None),
+            ("EE+root (oracle)", true, OracleMode::Root),
+            ("EE+root+feet (oracle)", true, OracleMode::RootFeet),
+        ] {
+            let g = WbumiGenerator::load(&dir, &model, la)?;
+            if mode != OracleMode::None && !g.has_oracle_inputs() {
+                eprintln!("  {cond}: the checkpoint has no oracle inputs; left out");
+                continue;
+            }
+            let clock = std::time::Instant::now();
+            let r = offline::evaluate(
+                &model,
+                &g,
+                &kin,
+                cond,
+                mode,
+                p,
+                encoder.as_ref(),
+                wbumi::generator::FPS,
+            )?;
+            eprintln!(
+                "  {cond}, {p:?}: {} clips, {} segments ({} failed) in {:.1} s",
+                r.clips,
+                r.segments,
+                r.failed,
+                clock.elapsed().as_secs_f64()
+            );
+            rows.push(r);
         }
-        let clock = std::time::Instant::now();
-        let r = offline::evaluate(
-            &model,
-            &g,
-            &kin,
-            cond,
-            mode,
-            encoder.as_ref(),
-            wbumi::generator::FPS,
-        );
-        eprintln!(
-            "  {cond}: {} clips in {:.1} s",
-            r.clips,
-            clock.elapsed().as_secs_f64()
-        );
-        rows.push(r);
     }
     let reference = offline::reference_foot_velocity(&model, &kin, wbumi::generator::FPS);
-    let doc = serde_json::json!({"split": split, "categories": held, "clips": kin.len(), "max_seconds": max_seconds, "checkpoint": dir.display().to_string(), "rows": rows, "reference_foot_vel_m_s": reference});
+    let checkpoint = wbumi::bench::provenance::relative_path(&dir);
+    let doc = serde_json::json!({"split": split, "categories": held, "clips": kin.len(), "max_seconds": max_seconds, "checkpoint": checkpoint, "checkpoint_sha256": wbumi::bench::provenance::file_sha256(&dir.join("model.safetensors")), "rows": rows, "reference_foot_vel_m_s": reference});
     let table = offline::report_markdown(&rows, reference);
     if let Some(o) = &out {
         let md = format!(
-            "# wbumi offline: split `{split}` (categories {held:?})\n\nAutoregressive generation (each primitive's history is the previous generation) from each clip's first H = 8 frames, conditioned on the clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{}`. EE, joint and foot figures as the paper's Table `tab:offline`; FID of the generated clips against the clips themselves under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
+            "# wbumi offline: split `{split}` (categories {held:?})\n\nConditioned on each clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{checkpoint}` (model.safetensors sha256 `{}`). Two protocols, labelled per row: the paper's (at every primitive boundary, two primitives from the clip's own H = 8 frames of history; each window a segment) and a long rollout (one autoregressive rollout per clip from its first H frames, each primitive's history the previous generation). EE, joint and foot figures as the paper's Table `tab:offline` (foot velocity: horizontal ankle speed in the generated motion's inferred contact, the paper's rule: ankle below 8 cm and slower than 0.1 m/s in 3-D), averaged over segments; FID of the generated segments against the clip's own frames there under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
             kin.len(),
-            dir.display()
+            doc["checkpoint_sha256"].as_str().unwrap_or("")
         );
         wbumi::motion::write_atomic(&o.join("REPORT.md"), md.as_bytes())?;
         wbumi::motion::write_atomic(

@@ -122,6 +122,10 @@ pub struct RolloutResult {
     /// Mean generator wall time per call (s); not part of deterministic outputs.
     #[serde(skip_serializing, default)]
     pub generator_wall_s: f64,
+    /// The generator's wall time of each call (s), the measured replan latency; not part of
+    /// deterministic outputs.
+    #[serde(skip_serializing, default)]
+    pub generator_call_wall_s: Vec<f64>,
     /// The measured whole-body motion at 30 Hz (root + joints, up to the end or the fall),
     /// for set-level metrics (FID); not serialized.
     #[serde(skip)]
@@ -167,6 +171,7 @@ impl RolloutResult {
             switch_times_s: None,
             wall_s: 0.0,
             generator_wall_s: 0.0,
+            generator_call_wall_s: Vec::new(),
             executed: Vec::new(),
         }
     }
@@ -558,6 +563,7 @@ fn rollout_inner(
                 })?;
                 result.generator_calls += 1;
                 gen_wall += out.wall_s;
+                result.generator_call_wall_s.push(out.wall_s);
                 let latency = variant.latency_s.unwrap_or(out.wall_s);
                 pending = Some(PendingGeneration {
                     available_s: nb as f64 / FPS + latency,

@@ -396,6 +396,61 @@ pub fn fid(a: &[Vec<f64>], b: &[Vec<f64>]) -> Result<f64, FidError> {
         .map_err(|e| FidError::Input(e.to_string()))
 }
 
+/// An FID with its bootstrap 95 % interval.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FidInterval {
+    /// FID of the two sets as given.
+    pub fid: f64,
+    /// 2.5th percentile of the resampled FIDs.
+    pub ci95_low: f64,
+    /// 97.5th percentile of the resampled FIDs.
+    pub ci95_high: f64,
+    /// Resamples that gave an FID.
+    pub resamples: usize,
+}
+
+/// [`fid`] with a bootstrap 95 % interval: each set is resampled with replacement
+/// `resamples` times (seeded, so the interval is reproducible) and the interval is the
+/// 2.5th to 97.5th percentile of the resampled FIDs. Two FIDs whose intervals overlap are
+/// not told apart by these clips.
+pub fn fid_bootstrap(
+    a: &[Vec<f64>],
+    b: &[Vec<f64>],
+    resamples: usize,
+    seed: u64,
+) -> Result<FidInterval, FidError> {
+    use rand::{Rng, SeedableRng};
+    let point = fid(a, b)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut draws = Vec::with_capacity(resamples);
+    let pick = |s: &[Vec<f64>], rng: &mut rand_chacha::ChaCha8Rng| -> Vec<Vec<f64>> {
+        (0..s.len())
+            .map(|_| s[rng.random_range(0..s.len())].clone())
+            .collect()
+    };
+    for _ in 0..resamples {
+        let (ra, rb) = (pick(a, &mut rng), pick(b, &mut rng));
+        if let Ok(f) = fid(&ra, &rb) {
+            draws.push(f);
+        }
+    }
+    if draws.is_empty() {
+        return Err(FidError::Input(format!(
+            "no bootstrap resample of {} and {} clips gave an FID",
+            a.len(),
+            b.len()
+        )));
+    }
+    draws.sort_by(f64::total_cmp);
+    let at = |q: f64| draws[((draws.len() - 1) as f64 * q).round() as usize];
+    Ok(FidInterval {
+        fid: point,
+        ci95_low: at(0.025),
+        ci95_high: at(0.975),
+        resamples: draws.len(),
+    })
+}
+
 /// FID between two sets of clips (30 Hz frames) under `encoder`.
 pub fn fid_of_clips(
     encoder: &MotionEncoder,
@@ -405,4 +460,36 @@ pub fn fid_of_clips(
     let (ea, _) = encoder.set_embeddings(a)?;
     let (eb, _) = encoder.set_embeddings(b)?;
     fid(&ea, &eb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bootstrap_interval_is_seeded_and_separates_distinct_sets() {
+        // 40 features in 4-D with a fixed spread; `far` is the same cloud 1.0 away per axis
+        let set = |shift: f64| -> Vec<Vec<f64>> {
+            (0..40)
+                .map(|i| {
+                    (0..4)
+                        .map(|j| ((i * 7 + j * 3) % 11) as f64 / 11.0 + shift)
+                        .collect()
+                })
+                .collect()
+        };
+        let (a, far) = (set(0.0), set(1.0));
+        let same = fid_bootstrap(&a, &a.clone(), 200, 1).unwrap();
+        assert!(same.fid.abs() < 1e-6, "{same:?}");
+        assert!(
+            same.ci95_low <= same.ci95_high && same.ci95_high > 0.0,
+            "{same:?}"
+        );
+        let apart = fid_bootstrap(&a, &far, 200, 1).unwrap();
+        assert!((apart.fid - 4.0).abs() < 1e-6, "{apart:?}");
+        assert!(apart.ci95_low > same.ci95_high, "{same:?} vs {apart:?}");
+        assert_eq!(apart.resamples, 200);
+        assert_eq!(fid_bootstrap(&a, &far, 200, 1).unwrap(), apart);
+        assert!(fid_bootstrap(&a[..1], &far, 10, 1).is_err());
+    }
 }

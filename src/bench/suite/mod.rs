@@ -25,7 +25,7 @@ mod summary;
 
 pub use paired::{paired_compare, read_rollouts_csv, PairedDelta, RolloutRow};
 pub use report::{report_markdown, scenario_plot_svg, PAPER_SHELF_TABLE};
-pub use spec::{rollout_seed, suite_dir, SuiteError, SuiteSpec, Tolerance};
+pub use spec::{rollout_seed, suite_dir, Latency, SuiteError, SuiteSpec, Tolerance};
 pub use summary::{
     compare, read_summary, rollouts_csv, summarize_cell, CellSummary, Delta, SuiteSummary,
     SwitchSummary, FALL_AFTER_SWITCH_S, METRICS,
@@ -47,8 +47,10 @@ pub struct SuiteTiming {
     pub rollouts_per_s: f64,
     /// Simulated seconds per wall second, all threads together.
     pub sim_s_per_wall_s: f64,
-    /// Mean generator wall time per call (ms), per variant.
+    /// Mean generator wall time per call (ms), per variant: the measured replan latency.
     pub generator_ms_per_call: BTreeMap<String, f64>,
+    /// 95th percentile of the generator's wall time per call (ms), per variant.
+    pub generator_ms_p95: BTreeMap<String, f64>,
 }
 
 /// One rollout with panics caught (a panicking rollout is a failed rollout, the suite goes on).
@@ -98,7 +100,15 @@ pub fn run_suite(
     let variants: Vec<Variant> = spec
         .variants
         .iter()
-        .map(|v| Variant::named(v).expect("validated"))
+        .map(|v| {
+            let mut v = Variant::named(v).expect("validated");
+            if spec.latency == Latency::Measured
+                && v.latency_s == Some(crate::deploy::PAPER_GENERATOR_LATENCY_S)
+            {
+                v.latency_s = None;
+            }
+            v
+        })
         .collect();
     let sim = SimConfig::preset(&spec.physics).expect("validated");
     let mut jobs = Vec::new();
@@ -193,18 +203,21 @@ pub fn run_suite(
         }
     }
     let mut generator_ms_per_call = BTreeMap::new();
+    let mut generator_ms_p95 = BTreeMap::new();
     for v in &variants {
-        let (mut s, mut n) = (0.0, 0usize);
-        for r in rollouts
+        let mut calls: Vec<f64> = rollouts
             .iter()
-            .filter(|r| r.variant == v.name && r.generator_calls > 0)
-        {
-            s += r.generator_wall_s;
-            n += 1;
+            .filter(|r| r.variant == v.name)
+            .flat_map(|r| r.generator_call_wall_s.iter().copied())
+            .collect();
+        if calls.is_empty() {
+            continue;
         }
-        if n > 0 {
-            generator_ms_per_call.insert(v.name.clone(), 1e3 * s / n as f64);
-        }
+        calls.sort_by(f64::total_cmp);
+        let mean = calls.iter().sum::<f64>() / calls.len() as f64;
+        let p95 = calls[((calls.len() - 1) as f64 * 0.95).round() as usize];
+        generator_ms_per_call.insert(v.name.clone(), 1e3 * mean);
+        generator_ms_p95.insert(v.name.clone(), 1e3 * p95);
     }
     let sim_s: f64 = rollouts.iter().map(|r| r.sim_seconds).sum();
     let timing = SuiteTiming {
@@ -214,6 +227,7 @@ pub fn run_suite(
         rollouts_per_s: total as f64 / wall_s.max(1e-9),
         sim_s_per_wall_s: sim_s / wall_s.max(1e-9),
         generator_ms_per_call,
+        generator_ms_p95,
     };
     Ok(SuiteRun {
         summary: SuiteSummary {

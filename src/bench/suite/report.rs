@@ -147,6 +147,21 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
             "\nWall time {:.1} s on {} threads ({}): {:.2} rollouts/s, {:.1} simulated s per wall s (timing.json).",
             t.wall_s, t.threads, t.cpu_model, t.rollouts_per_s, t.sim_s_per_wall_s
         );
+        let measured: Vec<String> = t
+            .generator_ms_per_call
+            .iter()
+            .map(|(v, mean)| {
+                let p95 = t.generator_ms_p95.get(v).copied().unwrap_or(f64::NAN);
+                format!("`{v}` {mean:.1} ms mean, {p95:.1} ms p95")
+            })
+            .collect();
+        if !measured.is_empty() {
+            let _ = writeln!(
+                s,
+                "Reference generation, measured wall time per call on this machine: {}.",
+                measured.join("; ")
+            );
+        }
     }
     s
 }
@@ -185,6 +200,19 @@ fn provenance_header(s: &mut String, summary: &SuiteSummary) {
         .filter(|(k, v)| k.starts_with("variants.") && k.ends_with(".latency_s") && **v == paper)
         .map(|(k, _)| format!("`{}`", &k["variants.".len()..k.len() - ".latency_s".len()]))
         .collect();
+    let measured: Vec<String> = p
+        .parameters
+        .iter()
+        .filter(|(k, v)| k.starts_with("variants.") && k.ends_with(".latency_s") && v.is_null())
+        .map(|(k, _)| format!("`{}`", &k["variants.".len()..k.len() - ".latency_s".len()]))
+        .collect();
+    if !measured.is_empty() {
+        let _ = writeln!(
+            s,
+            "Replan latency of {}: measured, each call's wall time on this machine (`timing.json`: mean and 95th percentile); such a run is not reproducible bit for bit.\n",
+            measured.join(", ")
+        );
+    }
     if !delayed.is_empty() {
         let _ = writeln!(
             s,

@@ -69,6 +69,10 @@ pub struct SuiteSpec {
     /// Regression tolerances for `wbumi compare` and the CI gate.
     #[serde(default)]
     pub tolerance: Tolerance,
+    /// The generator's replan latency in the loop: the paper's figure, simulated (the
+    /// default, deterministic), or each call's measured wall time on this machine.
+    #[serde(default, skip_serializing_if = "Latency::is_paper")]
+    pub latency: Latency,
 }
 
 /// `trackers`, refused when the file writes it empty (absent is fine: see `tracker`).
@@ -100,6 +104,10 @@ pub struct Tolerance {
     pub absolute: f64,
     /// Success-rate drop allowed.
     pub success_drop: f64,
+    /// A change is flagged only beyond this many standard errors of the difference, as
+    /// the two cells' own spread estimates it (metrics: each cell's std / √n; success:
+    /// each rate's √(p (1 − p) / n)); 0: the fixed tolerances alone.
+    pub noise_z: f64,
 }
 
 impl Default for Tolerance {
@@ -108,7 +116,27 @@ impl Default for Tolerance {
             relative: 0.10,
             absolute: 0.05,
             success_drop: 0.2,
+            noise_z: 3.0,
         }
+    }
+}
+
+/// The replan latency a suite runs its generator variants with.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Latency {
+    /// The paper's figure (104 ms on an RTX 4090), simulated: deterministic.
+    #[default]
+    Paper,
+    /// Each call's measured wall time: the loop as this machine would run it; not
+    /// reproducible bit for bit.
+    Measured,
+}
+
+impl Latency {
+    /// Whether this is the default.
+    pub fn is_paper(&self) -> bool {
+        *self == Self::Paper
     }
 }
 

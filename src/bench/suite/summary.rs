@@ -268,6 +268,35 @@ pub struct Delta {
     pub regression: bool,
 }
 
+/// The standard error of a mean from its cell's spread.
+fn standard_error(m: &Summary) -> f64 {
+    if m.n > 1 {
+        m.std_sample / (m.n as f64).sqrt()
+    } else {
+        0.0
+    }
+}
+
+/// Whether a metric grew beyond the tolerance and beyond the noise of the two cells (a
+/// NaN never passes).
+fn metric_grew(base: &Summary, new: &Summary, tol: &Tolerance) -> bool {
+    let growth = new.mean - base.mean;
+    if growth.is_nan() {
+        return true;
+    }
+    let noise = tol.noise_z * standard_error(base).hypot(standard_error(new));
+    growth > tol.absolute.max(tol.relative * base.mean.abs()) && growth > noise
+}
+
+/// Whether a success rate dropped beyond the tolerance and beyond the noise of the two
+/// rates (each rate's own binomial standard error, so a cell that always succeeded and now
+/// always fails is flagged at any n).
+fn success_dropped(base: &SuccessRate, new: &SuccessRate, tol: &Tolerance) -> bool {
+    let se = |r: &SuccessRate| (r.rate * (1.0 - r.rate) / r.n.max(1) as f64).sqrt();
+    let drop = base.rate - new.rate;
+    drop > tol.success_drop && drop > tol.noise_z * se(base).hypot(se(new))
+}
+
 /// Compares `new` against `baseline` cell by cell; cells or metrics missing from either side
 /// are reported as regressions when the baseline has them.
 pub fn compare(baseline: &SuiteSummary, new: &SuiteSummary, tol: &Tolerance) -> Vec<Delta> {
@@ -296,17 +325,14 @@ pub fn compare(baseline: &SuiteSummary, new: &SuiteSummary, tol: &Tolerance) -> 
             metric: "success".into(),
             baseline: b.success.rate,
             new: n.success.rate,
-            regression: n.success.rate < b.success.rate - tol.success_drop,
+            regression: success_dropped(&b.success, &n.success, tol),
         });
         for (key, _) in METRICS {
             let bm = b.metrics.get(key).cloned().flatten();
             let nm = n.metrics.get(key).cloned().flatten();
             if let Some(bm) = bm {
                 let (new_v, reg) = match nm {
-                    Some(nm) => (
-                        nm.mean,
-                        !(nm.mean <= bm.mean + tol.absolute.max(tol.relative * bm.mean.abs())),
-                    ),
+                    Some(nm) => (nm.mean, metric_grew(&bm, &nm, tol)),
                     None => (f64::NAN, true),
                 };
                 out.push(Delta {
@@ -359,6 +385,7 @@ mod tests {
             switch_times_s: None,
             wall_s: 0.0,
             generator_wall_s: 0.0,
+            generator_call_wall_s: Vec::new(),
             executed: Vec::new(),
         }
     }
@@ -386,6 +413,7 @@ mod tests {
             tracker: None,
             balance_gains: None,
             tolerance: Tolerance::default(),
+            latency: Default::default(),
         };
         let base = SuiteSummary {
             suite: spec,
@@ -400,8 +428,22 @@ mod tests {
         worse.cells[0]
             .metrics
             .insert("ee_pos_cm".into(), Some(Summary { mean: 2.5, ..ee }));
-        let d = compare(&base, &worse, &Tolerance::default());
+        let fixed = Tolerance {
+            noise_z: 0.0,
+            ..Tolerance::default()
+        };
+        let d = compare(&base, &worse, &fixed);
         assert!(d.iter().any(|d| d.metric == "ee_pos_cm" && d.regression));
+        // ... but 2.0 -> 2.5 cm is well inside the noise of two rollouts 2 cm apart
+        assert!(compare(&base, &worse, &Tolerance::default())
+            .iter()
+            .all(|d| !d.regression));
+        worse.cells[0]
+            .metrics
+            .insert("ee_pos_cm".into(), Some(Summary { mean: 8.0, ..ee }));
+        assert!(compare(&base, &worse, &Tolerance::default())
+            .iter()
+            .any(|d| d.metric == "ee_pos_cm" && d.regression));
         // within tolerance (10 %) is not a regression
         worse.cells[0]
             .metrics
@@ -469,6 +511,7 @@ mod tests {
             tracker: None,
             balance_gains: None,
             tolerance: Tolerance::default(),
+            latency: Default::default(),
         };
         let summary = SuiteSummary {
             suite: spec,
@@ -506,5 +549,28 @@ mod tests {
             ),
             "{md}"
         );
+    }
+
+    #[test]
+    fn a_success_drop_is_flagged_only_beyond_its_binomial_noise() {
+        let tol = Tolerance {
+            success_drop: 0.26,
+            ..Tolerance::default()
+        };
+        let r = |k, n| SuccessRate::new(k, n).unwrap();
+        // 4 rollouts: always -> never is a regression; 4 -> 2 of 4 is within the noise
+        assert!(success_dropped(&r(4, 4), &r(0, 4), &tol));
+        assert!(!success_dropped(&r(4, 4), &r(2, 4), &tol));
+        assert!(!success_dropped(&r(2, 4), &r(0, 4), &tol));
+        // 100 rollouts: the same halving is far beyond it
+        assert!(success_dropped(&r(100, 100), &r(50, 100), &tol));
+        assert!(success_dropped(&r(80, 100), &r(50, 100), &tol));
+        assert!(!success_dropped(&r(80, 100), &r(70, 100), &tol));
+        // the fixed tolerance alone (noise_z 0) is the old rule
+        let fixed = Tolerance {
+            noise_z: 0.0,
+            ..tol
+        };
+        assert!(success_dropped(&r(4, 4), &r(2, 4), &fixed));
     }
 }

@@ -1,7 +1,8 @@
-//! The paper's offline protocol (Table `tab:offline`): on clips of held-out action
-//! categories, start from the clip's first H frames and generate autoregressively — each
-//! primitive's history is the previous generation — conditioned on the clip's own hands
-//! (FK); compare the generated motion with the clip.
+//! The offline evaluation (Table `tab:offline`) on clips of held-out action categories,
+//! conditioned on the clip's own hands (FK), under two protocols ([`Protocol`]): the paper's
+//! (two primitives from the clip's own history, at every primitive boundary) and one long
+//! autoregressive rollout per clip (each primitive's history is the previous generation).
+//! The generated motion is compared with the clip.
 
 use nalgebra::{Isometry3, Quaternion, Vector3};
 use serde::Serialize;
@@ -12,13 +13,64 @@ use crate::generator::{EeFrame, HISTORY, LOOK_AHEAD, PRIMITIVE};
 use crate::metrics;
 use crate::robot::{g1_frames, Configuration, RobotModel};
 
-/// The figures of one condition, averaged over clips (each averaged over its frames).
+/// How the generated motion is produced from a clip.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, clap::ValueEnum)]
+pub enum Protocol {
+    /// The paper's: at every primitive boundary of the clip, two primitives from the clip's
+    /// own H frames of history (the second primitive's history is the first's output).
+    #[default]
+    Paper,
+    /// One autoregressive rollout per clip from its first H frames, as long as the clip
+    /// allows: errors accumulate over the whole clip.
+    Long,
+}
+
+impl Protocol {
+    /// The label in reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Paper => "paper protocol (2 primitives from the clip's history, every window)",
+            Self::Long => "long rollout (one autoregressive rollout per clip)",
+        }
+    }
+}
+
+/// An offline evaluation that could not give a row.
+#[derive(Debug, thiserror::Error)]
+pub enum OfflineError {
+    /// No clip gave figures: an empty row would print zeros.
+    #[error("offline `{condition}`, {protocol:?} protocol: no clip gave figures ({failed} of {clips} failed; first: {first})")]
+    Empty {
+        /// The condition.
+        condition: String,
+        /// The protocol.
+        protocol: Protocol,
+        /// Clips given.
+        clips: usize,
+        /// Clips that failed.
+        failed: usize,
+        /// The first failure.
+        first: String,
+    },
+}
+
+/// The figures of one condition under one protocol, averaged over the generated segments
+/// (each averaged over its frames).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct OfflineRow {
     /// Condition name.
     pub condition: String,
-    /// Clips evaluated.
+    /// How the segments were generated.
+    pub protocol: Protocol,
+    /// Clips that gave at least one segment.
     pub clips: usize,
+    /// Generated segments evaluated (one per clip for the long rollout; one per window for
+    /// the paper's protocol).
+    pub segments: usize,
+    /// Clips whose generation or figures failed (left out, counted here).
+    pub failed: usize,
+    /// Why they failed (one line each, at most 5).
+    pub failures: Vec<String>,
     /// Generated frames evaluated.
     pub frames: usize,
     /// EE position error (cm).
@@ -33,10 +85,14 @@ pub struct OfflineRow {
     pub joint_rot_deg: f64,
     /// Global FK joint-position error (m).
     pub joint_pos_m: f64,
-    /// FID of the generated clips against the clips themselves (the frozen encoder of
-    /// [`crate::fid`]); `None` without an encoder or with fewer than 2 clips.
-    pub fid: Option<f64>,
+    /// FID of the generated segments against the clip's own frames there (the frozen
+    /// encoder of [`crate::fid`]), with its bootstrap 95 % interval; `None` without an
+    /// encoder or with fewer than 2 segments.
+    pub fid: Option<crate::fid::FidInterval>,
 }
+
+/// Bootstrap resamples of the offline FID interval.
+pub const FID_RESAMPLES: usize = 200;
 
 /// The paper's Table `tab:offline` rows (EE pos cm, EE vel m/s, EE orient deg, foot vel m/s,
 /// joint rot deg, joint pos m, FID).
@@ -121,12 +177,15 @@ fn clip_figures(
     Some(f)
 }
 
-/// Generates a clip autoregressively from its first H frames; returns the generated frames
-/// after the history (as many whole primitives as the clip allows).
-pub fn autoregressive(
+/// Generates `primitives` primitives (as many as the clip allows if `None`) from the clip's
+/// frames `start..start + H` as history, each next primitive's history the previous output;
+/// returns the generated frames, which stand for the clip's `start + H..`.
+fn generate_from(
     generator: &WbumiGenerator,
     clip: &ClipKinematics,
     mode: OracleMode,
+    start: usize,
+    primitives: Option<usize>,
     seed: u64,
 ) -> Result<Vec<Configuration>, crate::generator::GeneratorError> {
     let n = clip.frames.len();
@@ -138,13 +197,15 @@ pub fn autoregressive(
             right: h[1],
         })
         .collect();
-    let mut history: Vec<Configuration> = clip.frames[..HISTORY].to_vec();
+    let mut history: Vec<Configuration> = clip.frames[start..start + HISTORY].to_vec();
     let mut out = Vec::new();
     let mut p = 0;
-    while HISTORY + (p + 1) * PRIMITIVE + LOOK_AHEAD <= n {
-        let start = p * PRIMITIVE;
-        let window: Vec<EeFrame> = ee[start..start + HISTORY + PRIMITIVE + LOOK_AHEAD].to_vec();
-        let span = start..start + HISTORY + PRIMITIVE + LOOK_AHEAD;
+    while start + HISTORY + (p + 1) * PRIMITIVE + LOOK_AHEAD <= n
+        && primitives.is_none_or(|m| p < m)
+    {
+        let s = start + p * PRIMITIVE;
+        let span = s..s + HISTORY + PRIMITIVE + LOOK_AHEAD;
+        let window: Vec<EeFrame> = ee[span.clone()].to_vec();
         let oracle = (mode != OracleMode::None)
             .then(|| (&clip.frames[span.clone()], &clip.ankles[span.clone()], mode));
         let prim = generator.primitive_with_oracle(
@@ -162,65 +223,161 @@ pub fn autoregressive(
     Ok(out)
 }
 
-/// Evaluates `generator` on the clips with the oracle conditions `mode`; `condition` names
-/// the row.
+/// Generates a clip autoregressively from its first H frames; returns the generated frames
+/// after the history (as many whole primitives as the clip allows).
+pub fn autoregressive(
+    generator: &WbumiGenerator,
+    clip: &ClipKinematics,
+    mode: OracleMode,
+    seed: u64,
+) -> Result<Vec<Configuration>, crate::generator::GeneratorError> {
+    generate_from(generator, clip, mode, 0, None, seed)
+}
+
+/// The segments a protocol generates from a clip: (first clip frame it stands for, frames).
+pub fn segments(
+    generator: &WbumiGenerator,
+    clip: &ClipKinematics,
+    mode: OracleMode,
+    protocol: Protocol,
+    seed: u64,
+) -> Result<Vec<(usize, Vec<Configuration>)>, crate::generator::GeneratorError> {
+    match protocol {
+        Protocol::Long => Ok(vec![(
+            HISTORY,
+            autoregressive(generator, clip, mode, seed)?,
+        )]),
+        Protocol::Paper => {
+            let n = clip.frames.len();
+            let mut out = Vec::new();
+            let mut start = 0;
+            while start + HISTORY + 2 * PRIMITIVE + LOOK_AHEAD <= n {
+                let s = seed.wrapping_mul(1_000_003).wrapping_add(start as u64);
+                let g = generate_from(generator, clip, mode, start, Some(2), s)?;
+                out.push((start + HISTORY, g));
+                start += PRIMITIVE;
+            }
+            Ok(out)
+        }
+    }
+}
+
+/// Evaluates `generator` on the clips with the oracle conditions `mode` under `protocol`;
+/// `condition` names the row. A clip that fails is counted and left out; a row without any
+/// segment is an error, never a row of zeros.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     model: &RobotModel,
     generator: &WbumiGenerator,
     clips: &[ClipKinematics],
     condition: &str,
     mode: OracleMode,
+    protocol: Protocol,
     encoder: Option<&crate::fid::MotionEncoder>,
     fps: f64,
-) -> OfflineRow {
+) -> Result<OfflineRow, OfflineError> {
     let mut row = OfflineRow {
         condition: condition.to_string(),
+        protocol,
         ..Default::default()
     };
     let mut sums = [0.0; 6];
-    let mut foot_clips = 0usize;
+    let mut foot_segments = 0usize;
     let (mut gen_set, mut gt_set) = (Vec::new(), Vec::new());
-    for (i, c) in clips.iter().enumerate() {
-        let Ok(generated) = autoregressive(generator, c, mode, i as u64) else {
-            continue;
-        };
-        if generated.is_empty() {
-            continue;
+    let fail = |row: &mut OfflineRow, why: String| {
+        row.failed += 1;
+        if row.failures.len() < 5 {
+            row.failures.push(why);
         }
-        let gt = &c.frames[HISTORY..HISTORY + generated.len()];
-        if let Some(f) = clip_figures(model, gt, &generated, fps) {
+    };
+    for (i, c) in clips.iter().enumerate() {
+        let segs = match segments(generator, c, mode, protocol, i as u64) {
+            Ok(s) if s.iter().any(|(_, g)| !g.is_empty()) => s,
+            Ok(_) => {
+                fail(
+                    &mut row,
+                    format!(
+                        "clip {i}: too short for one primitive ({} frames)",
+                        c.frames.len()
+                    ),
+                );
+                continue;
+            }
+            Err(e) => {
+                fail(&mut row, format!("clip {i}: {e}"));
+                continue;
+            }
+        };
+        let mut any = false;
+        for (start, generated) in segs {
+            let gt = &c.frames[start..start + generated.len()];
+            let Some(f) = clip_figures(model, gt, &generated, fps) else {
+                continue;
+            };
             for k in 0..6 {
                 if k == 3 && f[k].is_nan() {
-                    continue; // neither foot of this clip had a stance frame
+                    continue; // neither foot had a stance frame
                 }
                 sums[k] += f[k];
             }
-            foot_clips += usize::from(!f[3].is_nan());
-            row.clips += 1;
+            foot_segments += usize::from(!f[3].is_nan());
+            row.segments += 1;
             row.frames += generated.len();
             gt_set.push(gt.to_vec());
             gen_set.push(generated);
+            any = true;
+        }
+        if any {
+            row.clips += 1;
+        } else {
+            fail(&mut row, format!("clip {i}: no segment gave figures"));
         }
     }
-    row.fid = encoder.and_then(|e| crate::fid::fid_of_clips(e, &gen_set, &gt_set).ok());
-    let n = row.clips.max(1) as f64;
+    if row.segments == 0 {
+        return Err(OfflineError::Empty {
+            condition: condition.to_string(),
+            protocol,
+            clips: clips.len(),
+            failed: row.failed,
+            first: row
+                .failures
+                .first()
+                .cloned()
+                .unwrap_or_else(|| "no clips given".into()),
+        });
+    }
+    row.fid = encoder.and_then(|e| {
+        let (a, _) = e.set_embeddings(&gen_set).ok()?;
+        let (b, _) = e.set_embeddings(&gt_set).ok()?;
+        crate::fid::fid_bootstrap(&a, &b, FID_RESAMPLES, 0).ok()
+    });
+    let n = row.segments as f64;
     row.ee_pos_cm = sums[0] / n;
     row.ee_vel_m_s = sums[1] / n;
     row.ee_orient_deg = sums[2] / n;
-    row.foot_vel_m_s = sums[3] / foot_clips.max(1) as f64;
+    row.foot_vel_m_s = sums[3] / foot_segments.max(1) as f64;
     row.joint_rot_deg = sums[4] / n;
     row.joint_pos_m = sums[5] / n;
-    row
+    Ok(row)
 }
 
 /// The offline report in the paper's layout, with the paper's figures beside.
 pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
     let mut s = String::from("| Condition | EE pos. (cm) | EE vel. (m/s) | EE orient. (deg) | Foot vel. (m/s) | Joint rot. (deg) | Joint pos. (m) | FID |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
+        let protocol = match r.protocol {
+            Protocol::Paper => "paper protocol",
+            Protocol::Long => "long rollout",
+        };
+        let failed = if r.failed > 0 {
+            format!(", {} failed", r.failed)
+        } else {
+            String::new()
+        };
         s.push_str(&format!(
-            "| wbumi: {} ({} clips, {} frames) | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {} |\n",
-            r.condition, r.clips, r.frames, r.ee_pos_cm, r.ee_vel_m_s, r.ee_orient_deg, r.foot_vel_m_s, r.joint_rot_deg, r.joint_pos_m,
-            r.fid.map_or("n/a".into(), |f| format!("{f:.4}"))
+            "| wbumi: {}, {protocol} ({} clips, {} segments, {} frames{failed}) | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {} |\n",
+            r.condition, r.clips, r.segments, r.frames, r.ee_pos_cm, r.ee_vel_m_s, r.ee_orient_deg, r.foot_vel_m_s, r.joint_rot_deg, r.joint_pos_m,
+            r.fid.map_or("n/a".into(), |f| format!("{:.4} [{:.4}, {:.4}]", f.fid, f.ci95_low, f.ci95_high))
         ));
     }
     s.push_str(&format!(
@@ -233,6 +390,20 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
         ));
     }
     s.push_str("| paper: reference motion | - | - | - | 0.008 | - | - | - |\n");
+    s.push_str("\nFID: bootstrap 95 % interval in brackets (each set resampled 200 times); two FIDs whose intervals overlap are not told apart by these clips.\n");
+    let failed: Vec<String> = rows
+        .iter()
+        .flat_map(|r| {
+            r.failures
+                .iter()
+                .map(move |f| format!("- {}, {:?}: {f}", r.condition, r.protocol))
+        })
+        .collect();
+    if !failed.is_empty() {
+        s.push_str("\nFailed clips (left out of their rows, counted in them):\n\n");
+        s.push_str(&failed.join("\n"));
+        s.push('\n');
+    }
     s
 }
 
