@@ -340,7 +340,7 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
                 wbumi::generator::FPS,
             )?;
             eprintln!(
-                "  {cond}, {p:?}: {} clips, {} segments ({} failed) in {:.1} s",
+                "  {cond}, {p:?}: {} clips, {} segments ({} clips left out) in {:.1} s",
                 r.clips,
                 r.segments,
                 r.failed,

@@ -401,18 +401,23 @@ pub fn fid(a: &[Vec<f64>], b: &[Vec<f64>]) -> Result<f64, FidError> {
 pub struct FidInterval {
     /// FID of the two sets as given.
     pub fid: f64,
-    /// 2.5th percentile of the resampled FIDs.
+    /// Lower end of the bias-corrected 95 % interval.
     pub ci95_low: f64,
-    /// 97.5th percentile of the resampled FIDs.
+    /// Upper end of the bias-corrected 95 % interval.
     pub ci95_high: f64,
+    /// How much the resampled FIDs exceed the FID on average (removed from the interval):
+    /// a resampled set's mean is noisier, which adds to ‖μ_a − μ_b‖².
+    pub bootstrap_bias: f64,
     /// Resamples that gave an FID.
     pub resamples: usize,
 }
 
-/// [`fid`] with a bootstrap 95 % interval: each set is resampled with replacement
-/// `resamples` times (seeded, so the interval is reproducible) and the interval is the
-/// 2.5th to 97.5th percentile of the resampled FIDs. Two FIDs whose intervals overlap are
-/// not told apart by these clips.
+/// [`fid`] with a bootstrap 95 % interval. The sets are resampled with replacement
+/// `resamples` times (seeded, so the interval is reproducible); sets of equal size are taken
+/// to be paired (segment `i` of one against segment `i` of the other) and resampled by the
+/// same indices. The resampled FIDs run high (a resampled mean is noisier), so the interval
+/// is their 2.5th to 97.5th percentile shifted down by that excess (bias-corrected), and
+/// clamped at 0. Two FIDs whose intervals overlap are not told apart by these clips.
 pub fn fid_bootstrap(
     a: &[Vec<f64>],
     b: &[Vec<f64>],
@@ -423,13 +428,16 @@ pub fn fid_bootstrap(
     let point = fid(a, b)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut draws = Vec::with_capacity(resamples);
-    let pick = |s: &[Vec<f64>], rng: &mut rand_chacha::ChaCha8Rng| -> Vec<Vec<f64>> {
-        (0..s.len())
-            .map(|_| s[rng.random_range(0..s.len())].clone())
-            .collect()
-    };
+    let paired = a.len() == b.len();
     for _ in 0..resamples {
-        let (ra, rb) = (pick(a, &mut rng), pick(b, &mut rng));
+        let ia: Vec<usize> = (0..a.len()).map(|_| rng.random_range(0..a.len())).collect();
+        let ib: Vec<usize> = if paired {
+            ia.clone()
+        } else {
+            (0..b.len()).map(|_| rng.random_range(0..b.len())).collect()
+        };
+        let ra: Vec<Vec<f64>> = ia.iter().map(|&i| a[i].clone()).collect();
+        let rb: Vec<Vec<f64>> = ib.iter().map(|&i| b[i].clone()).collect();
         if let Ok(f) = fid(&ra, &rb) {
             draws.push(f);
         }
@@ -442,11 +450,13 @@ pub fn fid_bootstrap(
         )));
     }
     draws.sort_by(f64::total_cmp);
+    let bias = draws.iter().sum::<f64>() / draws.len() as f64 - point;
     let at = |q: f64| draws[((draws.len() - 1) as f64 * q).round() as usize];
     Ok(FidInterval {
         fid: point,
-        ci95_low: at(0.025),
-        ci95_high: at(0.975),
+        ci95_low: (at(0.025) - bias).max(0.0),
+        ci95_high: (at(0.975) - bias).max(0.0),
+        bootstrap_bias: bias,
         resamples: draws.len(),
     })
 }
@@ -468,28 +478,29 @@ mod tests {
 
     #[test]
     fn the_bootstrap_interval_is_seeded_and_separates_distinct_sets() {
-        // 40 features in 4-D with a fixed spread; `far` is the same cloud 1.0 away per axis
-        let set = |shift: f64| -> Vec<Vec<f64>> {
-            (0..40)
-                .map(|i| {
-                    (0..4)
-                        .map(|j| ((i * 7 + j * 3) % 11) as f64 / 11.0 + shift)
-                        .collect()
-                })
+        // 40 features in 4-D with a fixed spread; `far` is the same cloud, reordered, 1.0 away
+        // per axis
+        let point = |i: usize, shift: f64| -> Vec<f64> {
+            (0..4)
+                .map(|j| ((i * 7 + j * 3) % 11) as f64 / 11.0 + shift)
                 .collect()
         };
-        let (a, far) = (set(0.0), set(1.0));
+        let a: Vec<Vec<f64>> = (0..40).map(|i| point(i, 0.0)).collect();
+        let far: Vec<Vec<f64>> = (0..40).map(|i| point((i * 3) % 40, 1.0)).collect();
         let same = fid_bootstrap(&a, &a.clone(), 200, 1).unwrap();
-        assert!(same.fid.abs() < 1e-6, "{same:?}");
-        assert!(
-            same.ci95_low <= same.ci95_high && same.ci95_high > 0.0,
-            "{same:?}"
-        );
+        assert!(same.fid.abs() < 1e-6 && same.ci95_high < 1e-6, "{same:?}");
         let apart = fid_bootstrap(&a, &far, 200, 1).unwrap();
         assert!((apart.fid - 4.0).abs() < 1e-6, "{apart:?}");
         assert!(apart.ci95_low > same.ci95_high, "{same:?} vs {apart:?}");
+        assert!(
+            apart.ci95_low <= apart.fid && apart.fid <= apart.ci95_high,
+            "the bias-corrected interval holds the FID: {apart:?}"
+        );
+        assert!(apart.bootstrap_bias > 0.0, "{apart:?}");
         assert_eq!(apart.resamples, 200);
         assert_eq!(fid_bootstrap(&a, &far, 200, 1).unwrap(), apart);
+        // unequal sets are resampled independently
+        assert!(fid_bootstrap(&a, &far[..30], 50, 1).is_ok());
         assert!(fid_bootstrap(&a[..1], &far, 10, 1).is_err());
     }
 }

@@ -333,7 +333,10 @@ pub fn compare(baseline: &SuiteSummary, new: &SuiteSummary, tol: &Tolerance) -> 
             if let Some(bm) = bm {
                 let (new_v, reg) = match nm {
                     Some(nm) => (nm.mean, metric_grew(&bm, &nm, tol)),
-                    None => (f64::NAN, true),
+                    // measured rollouts without the metric: a bug; no measured rollout any
+                    // more: as serious as the loss of the upright rollouts that measured it
+                    None if n.measured > 0 => (f64::NAN, true),
+                    None => (f64::NAN, success_dropped(&b.upright, &n.upright, tol)),
                 };
                 out.push(Delta {
                     scenario: b.scenario.clone(),

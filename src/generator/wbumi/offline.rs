@@ -26,6 +26,15 @@ pub enum Protocol {
 }
 
 impl Protocol {
+    /// The clip frames one segment needs: the history, the generated primitives and the
+    /// look-ahead of the last.
+    pub fn frames_needed(self) -> usize {
+        match self {
+            Self::Paper => HISTORY + 2 * PRIMITIVE + LOOK_AHEAD,
+            Self::Long => HISTORY + PRIMITIVE + LOOK_AHEAD,
+        }
+    }
+
     /// The label in reports.
     pub fn label(self) -> &'static str {
         match self {
@@ -39,7 +48,7 @@ impl Protocol {
 #[derive(Debug, thiserror::Error)]
 pub enum OfflineError {
     /// No clip gave figures: an empty row would print zeros.
-    #[error("offline `{condition}`, {protocol:?} protocol: no clip gave figures ({failed} of {clips} failed; first: {first})")]
+    #[error("offline `{condition}`, {protocol:?} protocol: no clip gave figures ({failed} of {clips} left out; first: {first})")]
     Empty {
         /// The condition.
         condition: String,
@@ -67,7 +76,7 @@ pub struct OfflineRow {
     /// Generated segments evaluated (one per clip for the long rollout; one per window for
     /// the paper's protocol).
     pub segments: usize,
-    /// Clips whose generation or figures failed (left out, counted here).
+    /// Clips left out: too short for one segment, or their generation or figures failed.
     pub failed: usize,
     /// Why they failed (one line each, at most 5).
     pub failures: Vec<String>,
@@ -294,13 +303,12 @@ pub fn evaluate(
         let segs = match segments(generator, c, mode, protocol, i as u64) {
             Ok(s) if s.iter().any(|(_, g)| !g.is_empty()) => s,
             Ok(_) => {
-                fail(
-                    &mut row,
-                    format!(
-                        "clip {i}: too short for one primitive ({} frames)",
-                        c.frames.len()
-                    ),
+                let why = format!(
+                    "clip {i}: {} frames, shorter than one segment of this protocol ({})",
+                    c.frames.len(),
+                    protocol.frames_needed()
                 );
+                fail(&mut row, why);
                 continue;
             }
             Err(e) => {
@@ -370,7 +378,7 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
             Protocol::Long => "long rollout",
         };
         let failed = if r.failed > 0 {
-            format!(", {} failed", r.failed)
+            format!(", {} left out", r.failed)
         } else {
             String::new()
         };
@@ -390,7 +398,7 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
         ));
     }
     s.push_str("| paper: reference motion | - | - | - | 0.008 | - | - | - |\n");
-    s.push_str("\nFID: bootstrap 95 % interval in brackets (each set resampled 200 times); two FIDs whose intervals overlap are not told apart by these clips.\n");
+    s.push_str("\nFID: bootstrap 95 % interval in brackets (segments resampled 200 times, generated and reference together; bias-corrected: the resampled FIDs run high by a noisier mean, and that excess is taken off); two FIDs whose intervals overlap are not told apart by these clips.\n");
     let failed: Vec<String> = rows
         .iter()
         .flat_map(|r| {
@@ -400,7 +408,7 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
         })
         .collect();
     if !failed.is_empty() {
-        s.push_str("\nFailed clips (left out of their rows, counted in them):\n\n");
+        s.push_str("\nClips left out of their rows (too short for a segment, or their generation failed), counted in them:\n\n");
         s.push_str(&failed.join("\n"));
         s.push('\n');
     }

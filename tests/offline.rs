@@ -1,0 +1,126 @@
+//! The offline evaluation under both protocols on synthesized clips with the shipped
+//! checkpoint: the paper's protocol evaluates one 2-primitive segment per window, the long
+//! rollout one segment per clip; the FID comes with an interval; a set of clips that gives
+//! no segment is an error naming the condition, never a row of zeros.
+
+use wbumi::generator::synth::{SynthOptions, Synthesizer};
+use wbumi::generator::wbumi::data::{clip_kinematics, ClipKinematics, OracleMode};
+use wbumi::generator::wbumi::offline::{evaluate, report_markdown, Protocol};
+use wbumi::generator::wbumi::{default_checkpoint_dir, WbumiGenerator};
+use wbumi::generator::{FPS, PRIMITIVE};
+use wbumi::motion::npz;
+use wbumi::robot::load_g1;
+
+fn clips(frames: usize) -> Vec<ClipKinematics> {
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-offline-{}-{frames}", std::process::id()));
+    let report = Synthesizer::new(&model, &table)
+        .unwrap()
+        .run(
+            &SynthOptions {
+                hours: 0.01,
+                seed: 3,
+            },
+            &dir,
+            |_| {},
+        )
+        .unwrap();
+    let mut out = Vec::new();
+    for f in &report.files {
+        let mut m = npz::read(f).unwrap();
+        if m.len() < frames {
+            continue;
+        }
+        m.root_pos.truncate(frames);
+        m.root_quat.truncate(frames);
+        m.joint_pos.truncate(frames);
+        out.extend(clip_kinematics(&model, &m));
+        if out.len() == 2 {
+            break;
+        }
+    }
+    assert_eq!(
+        out.len(),
+        2,
+        "the synthesizer gave fewer than 2 clips of {frames} frames"
+    );
+    out
+}
+
+#[test]
+fn both_protocols_give_labelled_rows_with_an_fid_interval() {
+    let (model, _) = load_g1().unwrap();
+    let g = WbumiGenerator::load(&default_checkpoint_dir(), &model, true).unwrap();
+    let encoder = wbumi::fid::MotionEncoder::load(&wbumi::fid::default_encoder_dir()).unwrap();
+    let kin = clips(150);
+    let run = |p| {
+        evaluate(
+            &model,
+            &g,
+            &kin,
+            "full",
+            OracleMode::None,
+            p,
+            Some(&encoder),
+            FPS,
+        )
+    };
+    let paper = run(Protocol::Paper).unwrap();
+    let long = run(Protocol::Long).unwrap();
+    // 150 frames: windows at 0 and 32 (each needs 8 + 64 + 32 frames), 2 primitives each
+    assert_eq!((paper.clips, paper.segments, paper.failed), (2, 4, 0));
+    assert_eq!(paper.frames, 4 * 2 * PRIMITIVE);
+    // one rollout per clip: 3 primitives fit (8 + 3 * 32 + 32 <= 150)
+    assert_eq!((long.clips, long.segments), (2, 2));
+    assert_eq!(long.frames, 2 * 3 * PRIMITIVE);
+    for r in [&paper, &long] {
+        assert!(r.ee_pos_cm.is_finite() && r.ee_pos_cm > 0.0, "{r:?}");
+        let f = r.fid.expect("an FID with its interval");
+        assert!(f.ci95_low <= f.ci95_high && f.fid >= 0.0, "{f:?}");
+    }
+    let md = report_markdown(&[paper, long], 0.01);
+    assert!(
+        md.contains("| wbumi: full, paper protocol (2 clips, 4 segments"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| wbumi: full, long rollout (2 clips, 2 segments"),
+        "{md}"
+    );
+    assert!(md.contains("bootstrap 95 % interval"), "{md}");
+}
+
+#[test]
+fn clips_too_short_for_a_segment_are_an_error_not_zeros() {
+    let (model, _) = load_g1().unwrap();
+    let g = WbumiGenerator::load(&default_checkpoint_dir(), &model, true).unwrap();
+    // 100 frames: the long rollout fits 1 primitive (8 + 32 + 32), the paper's none (8 + 64 + 32)
+    let kin = clips(100);
+    let paper = evaluate(
+        &model,
+        &g,
+        &kin,
+        "full",
+        OracleMode::None,
+        Protocol::Paper,
+        None,
+        FPS,
+    );
+    let e = paper.unwrap_err().to_string();
+    assert!(
+        e.contains("`full`") && e.contains("Paper") && e.contains("2 of 2 left out"),
+        "{e}"
+    );
+    let long = evaluate(
+        &model,
+        &g,
+        &kin,
+        "full",
+        OracleMode::None,
+        Protocol::Long,
+        None,
+        FPS,
+    )
+    .unwrap();
+    assert_eq!((long.segments, long.failed, long.fid), (2, 0, None));
+}
