@@ -194,18 +194,16 @@ fn provenance_header(s: &mut String, summary: &SuiteSummary) {
     }
     s.push('\n');
     let paper = serde_json::json!(crate::deploy::PAPER_GENERATOR_LATENCY_S);
-    let delayed: Vec<String> = p
-        .parameters
-        .iter()
-        .filter(|(k, v)| k.starts_with("variants.") && k.ends_with(".latency_s") && **v == paper)
-        .map(|(k, _)| format!("`{}`", &k["variants.".len()..k.len() - ".latency_s".len()]))
-        .collect();
-    let measured: Vec<String> = p
-        .parameters
-        .iter()
-        .filter(|(k, v)| k.starts_with("variants.") && k.ends_with(".latency_s") && v.is_null())
-        .map(|(k, _)| format!("`{}`", &k["variants.".len()..k.len() - ".latency_s".len()]))
-        .collect();
+    // the variants whose `latency_s` parameter satisfies `keep`
+    let with_latency = |keep: &dyn Fn(&serde_json::Value) -> bool| -> Vec<String> {
+        p.parameters
+            .iter()
+            .filter(|(k, v)| k.starts_with("variants.") && k.ends_with(".latency_s") && keep(v))
+            .map(|(k, _)| format!("`{}`", &k["variants.".len()..k.len() - ".latency_s".len()]))
+            .collect()
+    };
+    let delayed = with_latency(&|v| *v == paper);
+    let measured = with_latency(&|v| v.is_null());
     if !measured.is_empty() {
         let _ = writeln!(
             s,

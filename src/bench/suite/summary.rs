@@ -358,6 +358,23 @@ mod tests {
     use super::*;
     use crate::deploy::RolloutMetrics;
 
+    /// A one-scenario suite under `pd` with these variants.
+    fn spec(variants: &[&str], rollouts: usize) -> SuiteSpec {
+        SuiteSpec {
+            name: "t".into(),
+            scenarios: vec!["s".into()],
+            variants: variants.iter().map(|v| v.to_string()).collect(),
+            rollouts,
+            seed: 0,
+            physics: "fast".into(),
+            trackers: vec![TrackerKind::Pd],
+            tracker: None,
+            balance_gains: None,
+            tolerance: Tolerance::default(),
+            latency: Default::default(),
+        }
+    }
+
     fn result(variant: &str, i: usize, ee: f64, success: bool) -> RolloutResult {
         RolloutResult {
             scenario: "s".into(),
@@ -405,19 +422,7 @@ mod tests {
         assert!(c.metrics["mpjpe_cm"].is_none());
         assert_eq!(c.success.successes, 1);
         assert_eq!(c.failures["object outside target"], 1);
-        let spec = SuiteSpec {
-            name: "t".into(),
-            scenarios: vec!["s".into()],
-            variants: vec!["ik".into()],
-            rollouts: 2,
-            seed: 0,
-            physics: "fast".into(),
-            trackers: vec![TrackerKind::Pd],
-            tracker: None,
-            balance_gains: None,
-            tolerance: Tolerance::default(),
-            latency: Default::default(),
-        };
+        let spec = spec(&["ik"], 2);
         let base = SuiteSummary {
             suite: spec,
             version: "0".into(),
@@ -503,19 +508,7 @@ mod tests {
             (3.0, 1),
             "the fall's 0.5 cm is not in the mean"
         );
-        let spec = SuiteSpec {
-            name: "t".into(),
-            scenarios: vec!["s".into()],
-            variants: vec!["ik".into(), "falls".into()],
-            rollouts: 3,
-            seed: 0,
-            physics: "fast".into(),
-            trackers: vec![TrackerKind::Pd],
-            tracker: None,
-            balance_gains: None,
-            tolerance: Tolerance::default(),
-            latency: Default::default(),
-        };
+        let spec = spec(&["ik", "falls"], 3);
         let summary = SuiteSummary {
             suite: spec,
             version: "0".into(),
