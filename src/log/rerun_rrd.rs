@@ -38,6 +38,48 @@ fn pose_transform(p: &nalgebra::Isometry3<f64>) -> rerun::Transform3D {
     )
 }
 
+/// The default layout: the 3D scene (robot, ghost, objects, EE targets) beside the error
+/// and joint plots, the time panel expanded on `sim_time`.
+pub fn default_blueprint() -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::{
+        Blueprint, Horizontal, Spatial3DView, TimePanel, TimeSeriesView, Vertical,
+    };
+    let plot = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin);
+    Blueprint::new(
+        Horizontal::new([
+            Spatial3DView::new("scene").with_origin("world").into(),
+            Vertical::new([
+                plot("EE position error (cm)", "plots/ee_position_error_cm").into(),
+                plot("pelvis height (m)", "plots/pelvis_height_m").into(),
+                plot("tilt (deg)", "plots/tilt_deg").into(),
+                plot("left knee q vs q_ref (rad)", "plots/left_knee_joint").into(),
+                plot(
+                    "left ankle roll q vs q_ref (rad)",
+                    "plots/left_ankle_roll_joint",
+                )
+                .into(),
+            ])
+            .into(),
+        ])
+        .with_column_shares([3.0, 2.0]),
+    )
+    .with_time_panel(TimePanel::new().with_timeline("sim_time"))
+}
+
+/// A stream with [`default_blueprint`] as its layout. For a file (`compact`), each entity's
+/// rows are batched into few large chunks (a whole recording in one chunk per entity where it
+/// fits 8 MiB) instead of one every 200 ms of wall time; a live viewer keeps Rerun's default.
+fn builder(compact: bool) -> rerun::RecordingStreamBuilder {
+    let mut batching = rerun::log::ChunkBatcherConfig::DEFAULT;
+    if compact {
+        batching.flush_tick = std::time::Duration::MAX;
+        batching.flush_num_bytes = 8 << 20;
+    }
+    rerun::RecordingStreamBuilder::new("wbumi")
+        .batcher_config(batching)
+        .with_default_blueprint(default_blueprint())
+}
+
 impl RerunRecorder {
     /// Creates the file and logs the robot's and the ghost's shapes.
     pub fn create(path: &Path, model: &RobotModel) -> Result<Self, LogError> {
@@ -48,18 +90,14 @@ impl RerunRecorder {
                 source,
             })?;
         }
-        let rec = rerun::RecordingStreamBuilder::new("wbumi")
-            .save(path)
-            .map_err(|e| err(&file, e))?;
+        let rec = builder(true).save(path).map_err(|e| err(&file, e))?;
         Self::from_stream(rec, file, model)
     }
 
     /// Spawns a Rerun viewer (the `rerun` executable on PATH) and streams to it.
     pub fn spawn(model: &RobotModel) -> Result<Self, LogError> {
         let file = "<rerun viewer>".to_string();
-        let rec = rerun::RecordingStreamBuilder::new("wbumi")
-            .spawn()
-            .map_err(|e| err(&file, e))?;
+        let rec = builder(false).spawn().map_err(|e| err(&file, e))?;
         Self::from_stream(rec, file, model)
     }
 
