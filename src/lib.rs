@@ -12,11 +12,14 @@ pub mod control;
 pub mod deploy;
 pub mod fid;
 pub mod generator;
+pub mod ik;
+pub mod interface;
 pub mod log;
 pub mod motion;
 pub mod policy;
 pub mod robot;
 pub mod scenario;
 pub mod sim;
+pub mod trackers;
 
 pub use wbumi_metrics as metrics;

@@ -1,9 +1,9 @@
 //! The suite is deterministic whatever the thread count, and its files are complete.
 
 use wbumi::bench::suite::{rollouts_csv, run_suite, write_results, SuiteSpec, Tolerance};
-use wbumi::control::TrackerKind;
 use wbumi::robot::load_g1;
 use wbumi::scenario::scenario_dir;
+use wbumi::trackers::TrackerKind;
 
 /// Shortened copies of two shipped scenarios (2 s each) in a temporary folder.
 fn short_scenarios(dir: &std::path::Path) -> Vec<String> {
@@ -54,6 +54,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         scenarios: short_scenarios(&dir.join("scenarios")),
         // wbumi: the shipped checkpoint, whose candle inference must be thread-count independent too
         variants: vec!["ik".into(), "direct-ee".into(), "wbumi".into()],
+        declared_variants: Vec::new(),
         rollouts: 2,
         seed: 7,
         physics: "fast".into(),
@@ -172,6 +173,7 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
             .display()
             .to_string()],
         variants: vec!["replay".into(), "ik".into()],
+        declared_variants: Vec::new(),
         rollouts: 2,
         seed: 3,
         physics: "fast".into(),
@@ -317,6 +319,7 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
         name: "code".into(),
         scenarios: vec!["drawer_close".into()],
         variants: vec!["ik".into()],
+        declared_variants: Vec::new(),
         rollouts: 1,
         seed: 0,
         physics: "fast".into(),
@@ -371,6 +374,7 @@ fn a_suite_of_two_trackers_runs_every_cell_under_each() {
         name: "axis".into(),
         scenarios: short_scenarios(&dir.join("scenarios"))[..1].to_vec(),
         variants: vec!["ik".into()],
+        declared_variants: Vec::new(),
         rollouts: 2,
         seed: 1,
         physics: "fast".into(),
@@ -486,5 +490,86 @@ fn a_suites_trackers_are_checked_before_any_rollout() {
         let e = suite(text).unwrap_err().to_string();
         assert!(e.contains("suite.toml") && e.contains(named), "{text}: {e}");
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A suite file declares its own variants: a copy of the shipped checkpoint under a new
+/// name runs as the built-in `wbumi` does (same numbers, its own cell and provenance); a
+/// declared variant that shadows a built-in name, names a folder without a checkpoint, or
+/// gives a checkpoint to a non-learned base is refused, naming the field.
+#[test]
+fn a_suite_declares_a_variant_with_its_own_checkpoint() {
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-declared-{}", std::process::id()));
+    let copy = dir.join("checkpoint");
+    std::fs::create_dir_all(&copy).unwrap();
+    let shipped = wbumi::generator::wbumi::default_checkpoint_dir();
+    for f in ["config.json", "manifest.json", "model.safetensors"] {
+        std::fs::copy(shipped.join(f), copy.join(f)).unwrap();
+    }
+    let scenario = short_scenarios(&dir.join("scenarios"))[0].clone();
+    // and untrained weights of the same config: the checkpoint is really the one loaded
+    let untrained = dir.join("untrained");
+    wbumi::generator::wbumi::train::write_untrained(
+        &wbumi::generator::wbumi::model::DitConfig::small(),
+        &untrained,
+    )
+    .unwrap();
+    let text = format!(
+        "name = \"declared\"\nscenarios = [{scenario:?}]\n\
+         variants = [\"wbumi\", \"mine\", \"untrained\"]\nrollouts = 1\ntrackers = [\"pd\"]\n\n\
+         [[variant]]\nname = \"mine\"\nbase = \"wbumi\"\ncheckpoint = {:?}\n\n\
+         [[variant]]\nname = \"untrained\"\nbase = \"wbumi\"\ncheckpoint = {:?}\n",
+        copy.display().to_string(),
+        untrained.display().to_string()
+    );
+    let spec: SuiteSpec = toml::from_str(&text).unwrap();
+    let run = run_suite(&spec, &model, &table, 1, &|_, _| {}).unwrap();
+    let cells = &run.summary.cells;
+    let names: Vec<&str> = cells.iter().map(|c| c.variant.as_str()).collect();
+    assert_eq!(names, ["wbumi", "mine", "untrained"]);
+    let json = |c: &wbumi::bench::suite::CellSummary| {
+        let mut v = serde_json::to_value(c).unwrap();
+        v["variant"] = serde_json::Value::Null;
+        v["label"] = serde_json::Value::Null;
+        v
+    };
+    assert_eq!(json(&cells[0]), json(&cells[1]));
+    assert_ne!(
+        json(&cells[0]),
+        json(&cells[2]),
+        "the untrained checkpoint gave the shipped one's numbers"
+    );
+    let provenance = serde_json::to_string(&run.summary.provenance).unwrap();
+    // each checkpoint's weights hashed (outside the repository: by their folder's name)
+    for file in ["…/checkpoint/model.safetensors", "…/untrained/model.safetensors"] {
+        assert!(provenance.contains(file), "{file} not in {provenance}");
+    }
+
+    let refused = |extra: &str, field: &str| {
+        let text = format!(
+            "name = \"bad\"\nscenarios = [{scenario:?}]\nvariants = [\"ik\"]\nrollouts = 1\n\n\
+             [[variant]]\n{extra}\n"
+        );
+        let spec: SuiteSpec = toml::from_str(&text).unwrap();
+        let e = spec
+            .validate(std::path::Path::new("bad.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bad.toml") && e.contains(field), "{field}: {e}");
+    };
+    refused("name = \"wbumi\"\nbase = \"ik\"", "variant[0].name");
+    refused(
+        "name = \"x\"\nbase = \"wbumi\"\ncheckpoint = \"/nonexistent\"",
+        "variant[0].checkpoint",
+    );
+    refused(
+        &format!(
+            "name = \"x\"\nbase = \"ik\"\ncheckpoint = {:?}",
+            copy.display().to_string()
+        ),
+        "variant[0].checkpoint",
+    );
+    refused("name = \"x\"\nbase = \"nope\"", "variant[0].base");
     std::fs::remove_dir_all(&dir).ok();
 }

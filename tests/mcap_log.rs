@@ -4,12 +4,13 @@
 use std::collections::BTreeMap;
 
 use prost::Message;
-use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
+use wbumi::control::GravityFeedForward;
+use wbumi::deploy::episode::{self, EpisodeOptions};
 use wbumi::log::mcap::{FrameTransforms, TOPICS};
 use wbumi::log::McapRecorder;
 use wbumi::robot::load_g1;
-use wbumi::sim::episode::{self, EpisodeOptions};
 use wbumi::sim::SimConfig;
+use wbumi::trackers::{make_tracker, TrackerKind};
 
 /// Replays the first second of synthesized clip 9/0 with `kind` in the fast physics,
 /// showing every control tick to `observer`.
@@ -98,9 +99,10 @@ fn a_recorded_replay_reads_back() {
         }
     }
     // PD has no stabilizer: no /balance
+    assert!(!counts.contains_key("/balance"), "PD has no stabilizer");
     for t in TOPICS
         .iter()
-        .filter(|t| !["/tf_objects", "/ee", "/balance"].contains(t))
+        .filter(|t| !["/tf_objects", "/ee"].contains(t))
     {
         assert_eq!(counts.get(*t).copied(), Some(50), "{t}: {counts:?}");
     }
@@ -176,7 +178,7 @@ fn a_recorded_rollout_has_every_channel() {
             );
         }
     }
-    for t in TOPICS.iter().filter(|t| **t != "/balance") {
+    for t in &TOPICS {
         assert_eq!(counts.get(*t).copied(), Some(50), "{t}: {counts:?}");
     }
     assert!(!counts.contains_key("/balance"), "PD has no stabilizer");
@@ -197,7 +199,7 @@ fn a_balance_replay_records_the_stabilizer() {
     let mut rec = McapRecorder::create(&path, &model).unwrap();
     let recorded = replay_one_second(&model, &table, TrackerKind::Balance, &mut |t| {
         assert!(
-            t.balance.is_some(),
+            t.telemetry.is_some(),
             "the balance tracker reports every tick here"
         );
         rec.record(&t)

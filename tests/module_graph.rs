@@ -1,22 +1,28 @@
 //! The library's module graph: which modules use which (`crate::` and `super::` paths in
 //! `src/`, comments left out), at two levels (`control`, `control::balance`), a module and
-//! its own descendants merged. The import circles in it are listed in [`KNOWN_CIRCLES`];
-//! the test fails on a new one, and on a listed one that is gone (take it off the list).
+//! its own descendants merged. The tests fail on an import circle, and on a use of a
+//! top-level module that sits above the user in [`LAYERS`].
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-/// The circles of today, each sorted; to be broken (an `interface` module below `sim` and
-/// `control`, the tracker registry above `control` and `policy`, the IK below both).
-const KNOWN_CIRCLES: &[&[&str]] = &[
-    &[
-        "control",
-        "policy::follow",
-        "policy::hybrid",
-        "policy::reach",
-    ],
-    &["control::balance", "control::preview", "control::tsid"],
-    &["fid", "generator::wbumi"],
+/// The library's top-level modules from the bottom up: a module uses only those before it
+/// (the README's layout says why each sits where it does).
+const LAYERS: &[&str] = &[
+    "robot",
+    "motion",
+    "ik",
+    "interface",
+    "generator",
+    "fid",
+    "scenario",
+    "sim",
+    "control",
+    "policy",
+    "trackers",
+    "deploy",
+    "log",
+    "bench",
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -194,19 +200,70 @@ fn circles(edges: &BTreeMap<String, BTreeSet<String>>) -> BTreeSet<Vec<String>> 
 }
 
 #[test]
-fn the_import_circles_are_the_known_ones() {
+fn there_is_no_import_circle() {
     let found = circles(&graph());
-    let known: BTreeSet<Vec<String>> = KNOWN_CIRCLES
-        .iter()
-        .map(|c| c.iter().map(|s| s.to_string()).collect())
-        .collect();
-    let new: Vec<_> = found.difference(&known).collect();
-    let gone: Vec<_> = known.difference(&found).collect();
-    assert!(new.is_empty(), "new import circles: {new:?}");
-    assert!(
-        gone.is_empty(),
-        "circles broken (take them off KNOWN_CIRCLES): {gone:?}"
+    assert!(found.is_empty(), "import circles: {found:?}");
+}
+
+/// The layers a graph breaks: `(user, used)` for every use of a module at or above the
+/// user's layer, and the top-level modules missing from `layers`.
+fn layer_violations(
+    edges: &BTreeMap<String, BTreeSet<String>>,
+    layers: &[&str],
+) -> (Vec<(String, String)>, BTreeSet<String>) {
+    let top = |n: &str| n.split("::").next().unwrap_or(n).to_string();
+    let rank = |n: &str| layers.iter().position(|l| *l == top(n));
+    let mut unplaced = BTreeSet::new();
+    let mut upward = Vec::new();
+    for (from, tos) in edges {
+        for to in tos {
+            match (rank(from), rank(to)) {
+                (Some(a), Some(b)) if top(from) != top(to) && b >= a => {
+                    upward.push((from.clone(), to.clone()))
+                }
+                (None, _) => {
+                    unplaced.insert(top(from));
+                }
+                (_, None) => {
+                    unplaced.insert(top(to));
+                }
+                _ => {}
+            }
+        }
+    }
+    (upward, unplaced)
+}
+
+#[test]
+fn every_module_uses_only_the_layers_below_it() {
+    let (upward, unplaced) = layer_violations(&graph(), LAYERS);
+    assert!(unplaced.is_empty(), "modules not in LAYERS: {unplaced:?}");
+    assert!(upward.is_empty(), "uses of a layer above: {upward:?}");
+}
+
+#[test]
+fn a_use_of_a_layer_above_is_found() {
+    let mut edges: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    edges
+        .entry("sim::scene".into())
+        .or_default()
+        .insert("control".into());
+    edges
+        .entry("control::pd".into())
+        .or_default()
+        .insert("robot".into());
+    edges
+        .entry("control::pd".into())
+        .or_default()
+        .insert("control::gains".into());
+    let (upward, unplaced) = layer_violations(&edges, &["robot", "sim", "control"]);
+    assert_eq!(
+        upward,
+        vec![("sim::scene".to_string(), "control".to_string())]
     );
+    assert!(unplaced.is_empty());
+    let (_, unplaced) = layer_violations(&edges, &["robot", "control"]);
+    assert_eq!(unplaced.into_iter().collect::<Vec<_>>(), ["sim"]);
 }
 
 #[test]

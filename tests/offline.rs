@@ -3,9 +3,9 @@
 //! rollout one segment per clip; the FID comes with an interval; a set of clips that gives
 //! no segment is an error naming the condition, never a row of zeros.
 
+use wbumi::bench::offline::{evaluate, report_markdown, Protocol};
 use wbumi::generator::synth::{SynthOptions, Synthesizer};
 use wbumi::generator::wbumi::data::{clip_kinematics, ClipKinematics, OracleMode};
-use wbumi::generator::wbumi::offline::{evaluate, report_markdown, Protocol};
 use wbumi::generator::wbumi::{default_checkpoint_dir, WbumiGenerator};
 use wbumi::generator::{FPS, PRIMITIVE};
 use wbumi::motion::npz;

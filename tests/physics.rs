@@ -1,8 +1,8 @@
 //! The G1 in rapier: it stands under PD, falls when it should, and is deterministic.
 
 use wbumi::control::{GravityFeedForward, PdTracker};
+use wbumi::deploy::episode::{self, EpisodeOptions};
 use wbumi::robot::{load_g1, ActuatorTable};
-use wbumi::sim::episode::{self, EpisodeOptions};
 use wbumi::sim::{RobotSim, SimConfig};
 
 fn stand(
@@ -114,8 +114,8 @@ fn simulated_mass_equals_the_model_mass() {
 
 #[test]
 fn balance_tracker_holds_stance_and_a_slow_weight_shift() {
-    use wbumi::control::{make_tracker, TrackerKind};
     use wbumi::motion::Motion;
+    use wbumi::trackers::{make_tracker, TrackerKind};
     let (model, table) = load_g1().unwrap();
     let config = SimConfig::accurate();
     let s = stand_with(TrackerKind::Balance, &config, 5.0);
@@ -149,8 +149,8 @@ fn balance_tracker_holds_stance_and_a_slow_weight_shift() {
 
 #[test]
 fn root_assist_is_off_by_default_and_reported_when_on() {
-    use wbumi::control::{make_tracker, TrackerKind};
     use wbumi::sim::RootAssistGains;
+    use wbumi::trackers::{make_tracker, TrackerKind};
     let (model, table) = load_g1().unwrap();
     let mut synth = wbumi::generator::synth::Synthesizer::new(&model, &table).unwrap();
     let walk = (0..200)
@@ -203,7 +203,7 @@ fn standing_feet_measure_the_weight_under_the_soles() {
     let init = standing_configuration(&model, &table);
     let mut sim = RobotSim::new(&model, &table, &SimConfig::accurate(), &init).unwrap();
     let mut tracker = PdTracker::new(&model, &table, GravityFeedForward::Stance);
-    use wbumi::control::Tracker;
+    use wbumi::interface::Tracker;
     let reference = wbumi::motion::Reference {
         config: init.clone(),
         qd: vec![0.0; model.ndof()],
@@ -251,7 +251,7 @@ fn foot_sensors_filter_a_landing_s_impact_but_keep_its_impulse() {
     let config = SimConfig::accurate();
     let mut sim = RobotSim::new(&model, &table, &config, &init).unwrap();
     let mut tracker = PdTracker::new(&model, &table, GravityFeedForward::Stance);
-    use wbumi::control::Tracker;
+    use wbumi::interface::Tracker;
     let reference = wbumi::motion::Reference {
         config: init.clone(),
         qd: vec![0.0; model.ndof()],
@@ -310,14 +310,14 @@ fn never_saturated(s: &episode::EpisodeSummary) -> bool {
 /// `kind` replaying `clip` (none: holding the standing pose) for `seconds` in `config`'s
 /// physics.
 fn play_with(
-    kind: wbumi::control::TrackerKind,
+    kind: wbumi::trackers::TrackerKind,
     config: &SimConfig,
     clip: Option<&wbumi::motion::Motion>,
     seconds: f64,
 ) -> episode::EpisodeSummary {
     let (model, table) = load_g1().unwrap();
     let mut tracker =
-        wbumi::control::make_tracker(kind, &model, &table, GravityFeedForward::Stance, 0.02)
+        wbumi::trackers::make_tracker(kind, &model, &table, GravityFeedForward::Stance, 0.02)
             .unwrap();
     let opts = EpisodeOptions {
         seconds,
@@ -334,7 +334,7 @@ fn play_with(
 }
 
 fn stand_with(
-    kind: wbumi::control::TrackerKind,
+    kind: wbumi::trackers::TrackerKind,
     config: &SimConfig,
     seconds: f64,
 ) -> episode::EpisodeSummary {
@@ -342,7 +342,7 @@ fn stand_with(
 }
 
 fn replay_with(
-    kind: wbumi::control::TrackerKind,
+    kind: wbumi::trackers::TrackerKind,
     config: &SimConfig,
     clip: &wbumi::motion::Motion,
     seconds: f64,
@@ -352,7 +352,7 @@ fn replay_with(
 
 #[test]
 fn balance_tracker_plays_squats_and_low_picks_in_both_physics_modes() {
-    use wbumi::control::TrackerKind;
+    use wbumi::trackers::TrackerKind;
     for category in ["low_reach", "pick_place"] {
         let clip = synth_clip(3, category);
         for config in [SimConfig::accurate(), SimConfig::fast()] {
@@ -373,7 +373,7 @@ fn balance_tracker_takes_the_first_step_of_a_walk() {
     // down ahead, within 5 s): the balancing tracker's load-distributing feed-forward and
     // force control carry the robot through it; PD with the minimum-norm stance
     // feed-forward (an even split whatever the CoM does) tips over at the lift-off
-    use wbumi::control::TrackerKind;
+    use wbumi::trackers::TrackerKind;
     let clip = synth_clip(3, "carry_walk");
     let pd = replay_with(TrackerKind::Pd, &SimConfig::accurate(), &clip, 5.0);
     let balance = replay_with(TrackerKind::Balance, &SimConfig::accurate(), &clip, 5.0);
@@ -431,7 +431,7 @@ fn tsid_tracker_stands_and_plays_a_low_reach() {
     // the torque-level realization of the stabilizer (experimental; on the dynamic clips
     // and the walks it falls more than `balance`, see the README) holds a standing pose and
     // a quasi-static squat to a low shelf, with its torques within the effort limits
-    use wbumi::control::TrackerKind;
+    use wbumi::trackers::TrackerKind;
     let config = SimConfig::accurate();
     let s = stand_with(TrackerKind::Tsid, &config, 5.0);
     assert_eq!(s.tracker, "tsid");
@@ -440,4 +440,99 @@ fn tsid_tracker_stands_and_plays_a_low_reach() {
     let s = replay_with(TrackerKind::Tsid, &config, &clip, f64::INFINITY);
     assert!(!s.fell, "{}: fell at {:?}", clip.name, s.fall_time_s);
     assert!(never_saturated(&s), "{s:?}");
+}
+
+/// A standing robot holding a ball: closing attaches it (it stays with the hand), opening
+/// releases it (it falls); a drawer pushed by nothing stays open, its opening is reported.
+#[test]
+fn grippers_hold_and_release_and_drawers_report_their_opening() {
+    let (model, table) = load_g1().unwrap();
+    let stand = wbumi::robot::standing::standing_configuration(&model, &table);
+    let rh = model
+        .link_index(wbumi::robot::g1_frames::RIGHT_HAND)
+        .unwrap();
+    let hand = model.forward_kinematics(&stand).poses[rh]
+        .translation
+        .vector;
+    let text = format!(
+        r#"
+name = "t"
+duration_s = 1.0
+[[objects]]
+name = "ball"
+shape = "sphere"
+radius = 0.03
+position = [{}, {}, {}]
+body = "dynamic"
+mass_kg = 0.1
+[[objects]]
+name = "far_ball"
+shape = "sphere"
+radius = 0.03
+position = [1.5, 0.0, 0.03]
+body = "dynamic"
+mass_kg = 0.1
+[[objects]]
+name = "cabinet"
+shape = "box"
+size = [0.3, 0.4, 0.4]
+position = [2.0, 0.0, 0.2]
+body = "fixed"
+[[objects]]
+name = "drawer"
+shape = "box"
+size = [0.3, 0.3, 0.1]
+position = [2.0, 0.0, 0.5]
+body = "drawer"
+mass_kg = 1.0
+slide = {{ parent = "cabinet", axis = [-1.0, 0.0, 0.0], travel_m = 0.25, open_m = 0.1 }}
+"#,
+        hand.x, hand.y, hand.z
+    );
+    let scenario =
+        wbumi::scenario::Scenario::from_toml_str(&text, std::path::Path::new("t.toml")).unwrap();
+    let mut sim = RobotSim::new(&model, &table, &SimConfig::fast(), &stand).unwrap();
+    sim.add_scene(&scenario).unwrap();
+    let mut tracker = wbumi::trackers::make_tracker(
+        wbumi::trackers::TrackerKind::Pd,
+        &model,
+        &table,
+        wbumi::control::GravityFeedForward::Stance,
+        0.02,
+    )
+    .unwrap();
+    let reference = wbumi::interface::Reference {
+        config: stand.clone(),
+        qd: vec![0.0; model.ndof()],
+    };
+    let ball = sim.object_index("ball").unwrap();
+    assert_eq!(sim.gripper_close(1, rh, 0.05), Some(ball));
+    assert_eq!(sim.held_object(1), Some(ball));
+    // the left hand is far from every object
+    let lh = model
+        .link_index(wbumi::robot::g1_frames::LEFT_HAND)
+        .unwrap();
+    assert_eq!(sim.gripper_close(0, lh, 0.05), None);
+    let mut run = |sim: &mut RobotSim, steps: usize| {
+        for _ in 0..steps {
+            let cmd = tracker.command(&reference, &sim.measure());
+            sim.apply_command(&cmd);
+            for _ in 0..4 {
+                sim.step().unwrap();
+            }
+        }
+    };
+    run(&mut sim, 25);
+    let d =
+        (sim.object_pose(ball).translation.vector - sim.link_pose(rh).translation.vector).norm();
+    assert!(d < 0.01, "held ball drifted {d} m from the hand");
+    assert_eq!(sim.gripper_open(1), Some(ball));
+    assert_eq!(sim.held_object(1), None);
+    run(&mut sim, 25);
+    let z = sim.object_pose(ball).translation.vector.z;
+    assert!(z < 0.1, "released ball should have fallen, z = {z}");
+    let drawer = sim.object_index("drawer").unwrap();
+    let open = sim.drawer_opening(drawer).unwrap();
+    assert!((open - 0.1).abs() < 0.01, "drawer opening {open}");
+    assert!(sim.drawer_opening(ball).is_none());
 }

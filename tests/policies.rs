@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 use prost::Message;
 use tract_onnx::pb::ModelProto;
 
-use wbumi::control::Tracker;
-use wbumi::policy::run::{self, RunOptions, Schedule};
+use wbumi::deploy::policy_run::{self as run, RunOptions, Schedule};
+use wbumi::interface::Tracker;
 use wbumi::policy::{
     vendored, LocoPolicyTracker, OnnxPolicy, PolicyError, TrackPolicyTracker, VelocityCommand,
 };
@@ -428,7 +428,7 @@ fn loco_policy_follows_the_reference_pelvis_in_its_own_heading_frame() {
         "{c:?}"
     );
     // a reference walking +x at 0.5 m/s: the feed-forward from the look-ahead
-    let walking = |s: f64| wbumi::control::Reference {
+    let walking = |s: f64| wbumi::interface::Reference {
         config: wbumi::robot::Configuration {
             base: pose(0.5 * s, 0.0, 0.0),
             q: vec![0.0; 29],
@@ -446,7 +446,7 @@ fn loco_policy_follows_the_reference_pelvis_in_its_own_heading_frame() {
     assert_eq!(c.vx, 1.0);
     // the walk just ended (the reference stands from now on): 6 cm short, the command (k x
     // 0.06 = 0.06 m/s, below the policy's walking threshold) is raised to the threshold
-    let stopped = |_: f64| wbumi::control::Reference {
+    let stopped = |_: f64| wbumi::interface::Reference {
         config: wbumi::robot::Configuration {
             base: pose(1.06, 2.0, 0.0),
             q: vec![0.0; 29],
@@ -466,7 +466,7 @@ fn loco_policy_follows_the_reference_pelvis_in_its_own_heading_frame() {
     assert_eq!(c, VelocityCommand::default());
     // a walk that sways ±0.15 m sideways once per stride (the horizon): the robot on the
     // sway's centre line is commanded straight ahead, whatever the phase
-    let swaying = |s: f64| wbumi::control::Reference {
+    let swaying = |s: f64| wbumi::interface::Reference {
         config: wbumi::robot::Configuration {
             base: pose(
                 0.2 * s,
@@ -497,7 +497,7 @@ fn joints_another_controller_drives_are_observed_at_the_policys_targets() {
     let start = run::walk_start(&model);
     let sim = wbumi::sim::RobotSim::new(&model, &table, &SimConfig::policy(), &start).unwrap();
     let m = sim.measure();
-    let r = wbumi::control::Reference {
+    let r = wbumi::interface::Reference {
         config: m.config.clone(),
         qd: m.qd.clone(),
     };
@@ -525,14 +525,14 @@ fn pelvis_at_x(
     model: &wbumi::robot::RobotModel,
     start: &wbumi::robot::Configuration,
     x: f64,
-) -> wbumi::control::Reference {
+) -> wbumi::interface::Reference {
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     let mut config = start.clone();
     config.base = Isometry3::from_parts(
         Translation3::new(x, 0.0, start.base.translation.z),
         UnitQuaternion::identity(),
     );
-    wbumi::control::Reference {
+    wbumi::interface::Reference {
         config,
         qd: vec![0.0; model.ndof()],
     }
@@ -540,7 +540,8 @@ fn pelvis_at_x(
 
 #[test]
 fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
-    use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
+    use wbumi::control::GravityFeedForward;
+    use wbumi::trackers::{make_tracker, TrackerKind};
     let (model, table) = g1();
     let mut t = make_tracker(
         TrackerKind::Hybrid,
@@ -596,7 +597,9 @@ fn the_hybrid_tracker_blends_its_commands_over_a_switch() {
 
 #[test]
 fn the_hybrid_tracker_stands_only_once_both_feet_carry_the_robot() {
-    use wbumi::control::{make_tracker, FootContact, GravityFeedForward, TrackerKind};
+    use wbumi::control::GravityFeedForward;
+    use wbumi::interface::FootContact;
+    use wbumi::trackers::{make_tracker, TrackerKind};
     let (model, table) = g1();
     let start = run::walk_start(&model);
     let sim = wbumi::sim::RobotSim::new(&model, &table, &SimConfig::policy(), &start).unwrap();

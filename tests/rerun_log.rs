@@ -7,11 +7,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use wbumi::control::{make_tracker, GravityFeedForward, TrackerKind};
+use wbumi::control::GravityFeedForward;
+use wbumi::deploy::episode::{self, EpisodeOptions};
 use wbumi::log::rerun_rrd::RerunRecorder;
 use wbumi::robot::load_g1;
-use wbumi::sim::episode::{self, EpisodeOptions};
 use wbumi::sim::SimConfig;
+use wbumi::trackers::{make_tracker, TrackerKind};
 
 #[test]
 fn a_replay_is_recorded_to_rrd() {

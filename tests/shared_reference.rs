@@ -301,7 +301,7 @@ fn a_calm_clip_asks_the_ground_for_nothing_impossible_a_karate_clip_does_at_once
     let opts = wbumi::control::feasibility::DemandOptions::default();
     let demand = |clip: &str| {
         let m = read_motion(&s.join("data/g1_moves").join(clip), Some(60.0)).unwrap();
-        wbumi::sim::episode::replay_reference_demand(&model, &m, 12.0, &opts)
+        wbumi::deploy::episode::replay_reference_demand(&model, &m, 12.0, &opts)
     };
     let calm = demand("bonus/B_Fence1/B_Fence1.csv");
     eprintln!("B_Fence1: {calm:?}");

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use crate::generator::ik::{IkError, IkSolver, IkTargets, IkWeights, SoleTarget};
+use crate::ik::{IkError, IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::motion::Motion;
 use crate::robot::{Configuration, RobotModel};
 

@@ -6,10 +6,11 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
-use crate::control::{GravityFeedForward, PdTracker, Tracker};
+use crate::control::{GravityFeedForward, PdTracker};
+use crate::deploy::episode::{standing_configuration, FALL_PELVIS_HEIGHT_M};
+use crate::interface::Tracker;
 use crate::motion::Reference;
 use crate::robot::{ActuatorTable, RobotModel};
-use crate::sim::episode::{standing_configuration, FALL_PELVIS_HEIGHT_M};
 use crate::sim::{RobotSim, SimConfig, SimError};
 
 /// Figures for one physics configuration.

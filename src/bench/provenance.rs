@@ -28,7 +28,7 @@ pub fn repository_root() -> PathBuf {
 }
 
 /// `path` relative to the repository (or to the working folder) when it lies inside it;
-/// otherwise `…/<file name>`, so that no report carries a machine's absolute path.
+/// otherwise `…/<folder>/<file name>`, so that no report carries a machine's absolute path.
 pub fn relative_path(path: &Path) -> String {
     let canon = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
     let roots = [
@@ -45,11 +45,14 @@ pub fn relative_path(path: &Path) -> String {
     if path.is_relative() {
         return path.to_string_lossy().replace('\\', "/");
     }
-    format!(
-        "…/{}",
-        path.file_name()
+    let name = |p: Option<&Path>| {
+        p.and_then(Path::file_name)
             .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
-    )
+    };
+    match name(canon.parent()) {
+        parent if parent.is_empty() => format!("…/{}", name(Some(&canon))),
+        parent => format!("…/{parent}/{}", name(Some(&canon))),
+    }
 }
 
 /// sha256 of a file's bytes (hex); `missing: <error>` when it cannot be read, so a missing
@@ -99,9 +102,18 @@ impl Provenance {
         }
     }
 
-    /// Hashes `path` into the inputs.
+    /// Hashes `path` into the inputs. Two different files outside the repository whose
+    /// short names meet keep both entries (the later one as `<name> #2`, ...).
     pub fn add_file(&mut self, path: &Path) {
-        self.inputs.insert(relative_path(path), file_sha256(path));
+        let key = relative_path(path);
+        let hash = file_sha256(path);
+        let mut unique = key.clone();
+        let mut n = 1;
+        while self.inputs.get(&unique).is_some_and(|h| *h != hash) {
+            n += 1;
+            unique = format!("{key} #{n}");
+        }
+        self.inputs.insert(unique, hash);
     }
 
     /// Hashes every file directly in `dir` (sorted) into the inputs.
@@ -240,11 +252,22 @@ mod tests {
         let urdf = crate::robot::g1_urdf_path();
         assert_eq!(relative_path(&urdf), "models/g1/g1_29dof.urdf");
         let outside = Path::new("/nonexistent-wbumi-dir/clip.csv");
-        assert_eq!(relative_path(outside), "…/clip.csv");
+        assert_eq!(relative_path(outside), "…/nonexistent-wbumi-dir/clip.csv");
         let mut p = Provenance::default();
         p.add_file(outside);
-        assert!(p.inputs["…/clip.csv"].starts_with("missing: "));
+        assert!(p.inputs["…/nonexistent-wbumi-dir/clip.csv"].starts_with("missing: "));
         p.add_file(&urdf);
         assert_eq!(p.inputs["models/g1/g1_29dof.urdf"].len(), 64);
+        // two different files under one short name keep both entries
+        let dir = std::env::temp_dir().join(format!("wbumi-prov-{}", std::process::id()));
+        for (sub, text) in [("a", "one"), ("b", "two")] {
+            let d = dir.join(sub).join("same");
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("f.txt"), text).unwrap();
+            p.add_file(&d.join("f.txt"));
+        }
+        assert!(p.inputs.contains_key("…/same/f.txt"));
+        assert!(p.inputs.contains_key("…/same/f.txt #2"));
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

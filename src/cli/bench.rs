@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, bail, Context, Result};
 
 use wbumi::bench::suite::{self as bs, Delta, SuiteSpec};
-use wbumi::control::TrackerKind;
-use wbumi::deploy::{RolloutResult, RolloutSetup, RolloutTick, Variant};
+use wbumi::deploy::{RolloutResult, RolloutSetup, RolloutTick};
 use wbumi::robot::{ActuatorTable, RobotModel};
 use wbumi::sim::SimConfig;
+use wbumi::trackers::TrackerKind;
 
 /// `wbumi bench`.
 #[derive(clap::Args)]
@@ -302,7 +302,7 @@ fn record_worst_rollouts(
         for sc_name in &spec.scenarios {
             let scenario = wbumi::scenario::find_scenario(sc_name)?;
             for v_name in &spec.variants {
-                let variant = Variant::named(v_name)?;
+                let variant = spec.variant(v_name).map_err(anyhow::Error::msg)?;
                 let mut cell: Vec<&RolloutResult> = rollouts
                     .iter()
                     .filter(|r| {

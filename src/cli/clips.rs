@@ -5,11 +5,12 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 
 use wbumi::control::feasibility::DemandOptions;
-use wbumi::control::{make_tracker_with_gains, BalanceGains, GravityFeedForward, TrackerKind};
+use wbumi::control::{BalanceGains, GravityFeedForward};
+use wbumi::deploy::episode::{self, EpisodeOptions, EpisodeSummary};
 use wbumi::motion::read_motion;
 use wbumi::robot::{self};
-use wbumi::sim::episode::{self, EpisodeOptions, EpisodeSummary};
 use wbumi::sim::SimConfig;
+use wbumi::trackers::{make_tracker_with_gains, TrackerKind};
 
 use super::*;
 
@@ -32,6 +33,59 @@ pub struct CheckReferencesArgs {
     /// Print JSON lines.
     #[arg(long)]
     json: bool,
+}
+
+/// One tracker's falls over the clips of `bench-trackers`.
+#[derive(Clone, Default)]
+struct Tally {
+    falls: usize,
+    ran: usize,
+    us_per_tick: f64,
+    /// Clip time played before a fall, and in all (s).
+    played: f64,
+    total: f64,
+    /// For falls after the reference first asked the ground for what it cannot give: by
+    /// how long (s).
+    after_infeasible: Vec<f64>,
+}
+
+impl Tally {
+    fn add(&mut self, s: &EpisodeSummary, duration: f64, infeasible_at: Option<f64>) {
+        self.ran += 1;
+        self.falls += s.fell as usize;
+        self.us_per_tick += s.tracker_us_per_tick;
+        self.total += duration;
+        self.played += s.fall_time_s.unwrap_or(duration).min(duration);
+        if let (Some(fall), Some(bad)) = (s.fall_time_s, infeasible_at) {
+            if bad < fall {
+                self.after_infeasible.push(fall - bad);
+            }
+        }
+    }
+
+    fn print(&mut self, kind: TrackerKind) {
+        println!(
+            "  {:<8} {}/{} fell ({:.0}%), {:.0}% of clip time played, {:.0} us per control tick",
+            format!("{kind:?}").to_lowercase(),
+            self.falls,
+            self.ran,
+            100.0 * self.falls as f64 / self.ran.max(1) as f64,
+            100.0 * self.played / self.total.max(1e-9),
+            self.us_per_tick / self.ran.max(1) as f64
+        );
+        let leads = &mut self.after_infeasible;
+        leads.sort_by(f64::total_cmp);
+        if !leads.is_empty() {
+            println!(
+                "           {} of the {} falls came after the reference first asked \
+                 the ground for what it cannot give (`ref bad`, see \
+                 check-references), a median {:.2} s before the fall",
+                leads.len(),
+                self.falls,
+                leads[leads.len() / 2]
+            );
+        }
+    }
 }
 
 /// `wbumi bench-trackers`.
@@ -239,7 +293,7 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
                     &model,
                     &table,
                     GravityFeedForward::Stance,
-                    0.02,
+                    1.0 / opts.control_hz,
                     &gains,
                 )?;
                 let (s, _) = episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
@@ -254,14 +308,7 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
             Ok((out, demand.first_infeasible_s))
         })
         .collect();
-    let mut falls = vec![0usize; trackers.len()];
-    let mut ran = vec![0usize; trackers.len()];
-    let mut us_per_tick = vec![0.0f64; trackers.len()];
-    let mut played = vec![0.0f64; trackers.len()];
-    let mut total = vec![0.0f64; trackers.len()];
-    // falls that came after the reference first asked for what the ground cannot
-    // give, and by how long
-    let mut after_infeasible = vec![Vec::new(); trackers.len()];
+    let mut tallies = vec![Tally::default(); trackers.len()];
     if !json {
         println!(
             "{:<34} {:<8} {:>6} {:>8} {:>8} {:>8} {:>9} {:>8} {:>8} {:>8}",
@@ -280,16 +327,7 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
     for row in rows {
         let (runs, infeasible_at) = row?;
         for (ti, name, duration, s) in runs {
-            ran[ti] += 1;
-            falls[ti] += s.fell as usize;
-            us_per_tick[ti] += s.tracker_us_per_tick;
-            total[ti] += duration;
-            played[ti] += s.fall_time_s.unwrap_or(duration).min(duration);
-            if let (Some(fall), Some(bad)) = (s.fall_time_s, infeasible_at) {
-                if bad < fall {
-                    after_infeasible[ti].push(fall - bad);
-                }
-            }
+            tallies[ti].add(&s, duration, infeasible_at);
             if json {
                 println!(
                     "{}",
@@ -322,28 +360,8 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
             files.len(),
             cfg.name
         );
-        for (ti, kind) in trackers.iter().enumerate() {
-            println!(
-                "  {:<8} {}/{} fell ({:.0}%), {:.0}% of clip time played, {:.0} us per control tick",
-                format!("{kind:?}").to_lowercase(),
-                falls[ti],
-                ran[ti],
-                100.0 * falls[ti] as f64 / ran[ti].max(1) as f64,
-                100.0 * played[ti] / total[ti].max(1e-9),
-                us_per_tick[ti] / ran[ti].max(1) as f64
-            );
-            let leads = &mut after_infeasible[ti];
-            leads.sort_by(f64::total_cmp);
-            if !leads.is_empty() {
-                println!(
-                    "           {} of the {} falls came after the reference first asked \
-                     the ground for what it cannot give (`ref bad`, see \
-                     check-references), a median {:.2} s before the fall",
-                    leads.len(),
-                    falls[ti],
-                    leads[leads.len() / 2]
-                );
-            }
+        for (kind, tally) in trackers.iter().zip(&mut tallies) {
+            tally.print(*kind);
         }
     }
     Ok(())

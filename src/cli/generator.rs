@@ -180,8 +180,8 @@ pub struct OfflineArgs {
     fid_encoder: Option<PathBuf>,
     /// Protocols, each a set of rows: `paper` (2 primitives from the clip's history at every
     /// window, the paper's table) and `long` (one autoregressive rollout per clip).
-    #[arg(long, num_args = 1.., value_enum, default_values_t = [wbumi::generator::wbumi::offline::Protocol::Paper, wbumi::generator::wbumi::offline::Protocol::Long])]
-    protocol: Vec<wbumi::generator::wbumi::offline::Protocol>,
+    #[arg(long, num_args = 1.., value_enum, default_values_t = [wbumi::bench::offline::Protocol::Paper, wbumi::bench::offline::Protocol::Long])]
+    protocol: Vec<wbumi::bench::offline::Protocol>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -245,7 +245,8 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         protocol,
         json,
     } = args;
-    use wbumi::generator::wbumi::{data as wd, offline, WbumiGenerator};
+    use wbumi::bench::offline;
+    use wbumi::generator::wbumi::{data as wd, WbumiGenerator};
     let (model, _) = crate::cli::load_default()?;
     let dir = checkpoint.unwrap_or_else(wbumi::generator::wbumi::default_checkpoint_dir);
     let clips: Vec<(String, wbumi::motion::Motion)> =

@@ -12,10 +12,12 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use std::path::PathBuf;
 
-use wbumi::control::{make_tracker, GravityFeedForward, Tracker, TrackerKind};
+use wbumi::control::GravityFeedForward;
+use wbumi::deploy::episode::EpisodeSummary;
+use wbumi::interface::Tracker;
 use wbumi::motion::read_motion;
-use wbumi::sim::episode::EpisodeSummary;
 use wbumi::sim::SimConfig;
+use wbumi::trackers::{make_tracker, TrackerKind};
 
 use wbumi::control::BalanceGains;
 use wbumi::robot::{self, ActuatorTable, RobotModel};

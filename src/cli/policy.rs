@@ -4,12 +4,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 
+use wbumi::bench::policies::{self as bench, Row};
+use wbumi::deploy::episode::TickRecord;
+use wbumi::deploy::policy_run::{self as run, RunOptions, Schedule};
 use wbumi::log::McapRecorder;
-use wbumi::policy::bench::{self, Row};
-use wbumi::policy::run::{self, RunOptions, Schedule};
 use wbumi::policy::{vendored, LocoPolicyTracker, TrackPolicyTracker, VelocityCommand};
 use wbumi::robot::{self, ActuatorTable, RobotModel};
-use wbumi::sim::episode::TickRecord;
 use wbumi::sim::SimConfig;
 
 /// Physics for a policy command.

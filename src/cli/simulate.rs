@@ -5,11 +5,11 @@ use std::path::PathBuf;
 use anyhow::{bail, Context, Result};
 
 use wbumi::bench::physics;
-use wbumi::control::TrackerKind;
+use wbumi::deploy::episode::{self, EpisodeOptions};
 use wbumi::motion::read_motion;
 use wbumi::robot::RobotModel;
-use wbumi::sim::episode::{self, EpisodeOptions};
 use wbumi::sim::SimConfig;
+use wbumi::trackers::TrackerKind;
 
 use super::*;
 
@@ -33,9 +33,14 @@ pub struct RolloutArgs {
     /// Scenario name (in scenarios/) or TOML file.
     #[arg(long)]
     scenario: String,
-    /// Variant: ik or direct-ee.
+    /// Variant: a built-in one (ik, direct-ee, replay, wbumi, wbumi-no-feedback,
+    /// wbumi-no-lookahead) or, with --suite, one the suite file declares.
     #[arg(long, default_value = "ik")]
     variant: String,
+    /// Resolve --variant as this suite (name or file) runs it: its `[[variant]]` tables and
+    /// its latency setting.
+    #[arg(long)]
+    suite: Option<String>,
     /// Rollout index in its bench cell (the seed is derived from it and --seed).
     #[arg(long, default_value_t = 0)]
     index: usize,
@@ -260,6 +265,7 @@ pub fn rollout(args: RolloutArgs) -> Result<()> {
     let RolloutArgs {
         scenario,
         variant,
+        suite,
         index,
         seed,
         physics,
@@ -281,7 +287,12 @@ pub fn rollout(args: RolloutArgs) -> Result<()> {
         .transpose()?;
     let (model, table) = crate::cli::load_default()?;
     let scenario = wbumi::scenario::find_scenario(&scenario)?;
-    let variant = wbumi::deploy::Variant::named(&variant)?;
+    let variant = match &suite {
+        Some(suite) => wbumi::bench::suite::SuiteSpec::find(suite)?
+            .variant(&variant)
+            .map_err(|e| anyhow::anyhow!("--variant: {e}"))?,
+        None => wbumi::deploy::Variant::named(&variant)?,
+    };
     let sim = SimConfig::preset(&physics)
         .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
     let rollout_seed = wbumi::bench::suite::rollout_seed(seed, &scenario.name, index);
@@ -294,7 +305,7 @@ pub fn rollout(args: RolloutArgs) -> Result<()> {
         scenario: &scenario,
         variant: &variant,
         seed: rollout_seed,
-        control_hz: 50.0,
+        control_hz: wbumi::bench::suite::CONTROL_HZ,
     };
     let mut rec = wbumi::log::RolloutRecorders::create(
         &model,

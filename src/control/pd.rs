@@ -2,6 +2,7 @@
 //! the URDF, optional gravity-compensation feed-forward for the joints it is valid for.
 
 use super::{JointCommand, MeasuredState, Reference, Tracker};
+use crate::interface::pd_law_torque;
 use crate::robot::{ActuatorTable, RobotModel};
 
 /// Which joints receive a gravity-compensation feed-forward torque.
@@ -137,21 +138,6 @@ impl Tracker for PdTracker {
             tau_ff: self.feed_forward(measured),
         }
     }
-}
-
-/// The torque the inner PD law applies at the measured state, clamped to effort. Rapier does
-/// not report motor torques, and its motors are implicit (they use the end-of-step velocity),
-/// so this is the law evaluated at the start of the tick:
-/// `clamp(kp (q* - q) + kd (qd* - qd) + tau_ff, ±effort)`.
-pub fn pd_law_torque(cmd: &JointCommand, measured: &MeasuredState, effort: &[f64]) -> Vec<f64> {
-    (0..cmd.q.len())
-        .map(|d| {
-            let t = cmd.kp[d] * (cmd.q[d] - measured.config.q[d])
-                + cmd.kd[d] * (cmd.qd[d] - measured.qd[d])
-                + cmd.tau_ff[d];
-            t.clamp(-effort[d], effort[d])
-        })
-        .collect()
 }
 
 /// Quasi-static inverse dynamics with the given contact frames carrying the weight:

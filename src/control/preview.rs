@@ -15,7 +15,7 @@
 
 use nalgebra::{Isometry3, Vector2};
 
-use super::balance::sole_corners;
+use super::sole::sole_corners;
 
 /// The desired ZMP of one look-ahead sample: the CoM's ground projection `com` kept inside
 /// the support region (the stance soles' contact rectangles, each shrunk by `margin`, and
@@ -176,7 +176,7 @@ impl ComPlanner {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::balance::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
+    use crate::control::sole::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
     use nalgebra::UnitQuaternion;
 
     fn sole(x: f64, y: f64) -> Isometry3<f64> {

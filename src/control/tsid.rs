@@ -32,12 +32,13 @@
 //! What it reads: the measured configuration and velocity (joint encoders, IMU, state
 //! estimator) and which soles the stabilizer has planted. The QP is dense (up to 67
 //! variables) and solved by the IK's box-constrained active-set solver
-//! ([`crate::generator::ik::qp`]), warm-started from the previous tick's active set.
+//! ([`crate::ik::qp`]), warm-started from the previous tick's active set.
 
 use nalgebra::{DMatrix, DVector, Isometry3, UnitQuaternion, Vector2, Vector3};
 
-use super::balance::{BalanceGains, SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
-use crate::generator::ik::qp::{solve_box_qp, Bound, QpError};
+use super::gains::BalanceGains;
+use super::sole::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
+use crate::ik::qp::{solve_box_qp, Bound, QpError};
 use crate::robot::{ActuatorTable, Configuration, LinkPoses, RobotModel};
 
 /// Friction-cone edges per contact corner.
@@ -133,6 +134,45 @@ fn add_rows(
     g.gemv_tr(-w, a, b, 1.0);
 }
 
+/// The measured poses, the poses a little before and after along the velocity (for the
+/// drift terms J̇ v), and the velocity.
+struct Drift<'a> {
+    fk: &'a LinkPoses,
+    plus: LinkPoses,
+    minus: LinkPoses,
+    v: DVector<f64>,
+}
+
+/// The derivative gain of a critically damped task of stiffness `kp`.
+fn kd_of(kp: f64) -> f64 {
+    2.0 * kp.sqrt()
+}
+
+/// (4) The pelvis height and orientation, as the root's own accelerations.
+fn add_pelvis_rows(
+    cfg: &Configuration,
+    v: &[f64],
+    goals: &TsidGoals<'_>,
+    gains: &BalanceGains,
+    h: &mut DMatrix<f64>,
+    g: &mut DVector<f64>,
+) {
+    let p = cfg.base.translation.vector;
+    let kp = gains.tsid_pelvis_kp;
+    let az = kp * (goals.pelvis_height - p.z).clamp(-0.02, 0.02) - kd_of(kp) * v[2];
+    let e = (goals.pelvis_rotation * cfg.base.rotation.inverse()).scaled_axis();
+    let w = Vector3::new(v[3], v[4], v[5]);
+    let alpha = e * kp - w * kd_of(kp);
+    let wz = gains.tsid_height_weight;
+    h[(2, 2)] += wz;
+    g[2] -= wz * az;
+    let wz = gains.tsid_pelvis_weight;
+    for i in 0..3 {
+        h[(3 + i, 3 + i)] += wz;
+        g[3 + i] -= wz * alpha[i];
+    }
+}
+
 impl WholeBodyQp {
     /// A QP for `model` with the actuator table's armature under `gravity` (m/s², along
     /// −z); `soles` are the sole frames and `leg_dofs` each leg's dofs (pelvis to sole).
@@ -176,6 +216,155 @@ impl WholeBodyQp {
         nalgebra::Vector6::from_column_slice(tw.as_slice())
     }
 
+    /// (2) The contact rows (each planted sole corner's acceleration: no drift, damped
+    /// velocity) and the generalized force of each λ, J_cᵀ e (nv x nl).
+    #[allow(clippy::too_many_arguments)]
+    fn contact_rows(
+        &mut self,
+        model: &RobotModel,
+        d: &Drift<'_>,
+        planted: &[usize],
+        corners_local: &[Vector3<f64>; CORNERS],
+        edges: &[Vector3<f64>; EDGES],
+        gains: &BalanceGains,
+        n: usize,
+    ) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
+        let nv = model.nv();
+        let nl = planted.len() * CORNERS * EDGES;
+        let kv = gains.tsid_contact_damping;
+        // generalized force of each λ: J_cᵀ e (nv x nl)
+        let mut phi = DMatrix::zeros(nv, nl);
+        let mut contact_a = DMatrix::zeros(planted.len() * CORNERS * 3, n);
+        let mut contact_b = DVector::zeros(planted.len() * CORNERS * 3);
+        for (k, &s) in planted.iter().enumerate() {
+            let link = self.soles[s];
+            for (c, off) in corners_local.iter().enumerate() {
+                let vp = self.point_velocity(model, &d.plus, link, off, &d.v);
+                let vm = self.point_velocity(model, &d.minus, link, off, &d.v);
+                model.point_jacobian_into(d.fk, link, off, &mut self.jac);
+                let jl = self.jac.rows(0, 3).into_owned();
+                let vel = &jl * &d.v;
+                let drift = (vp.fixed_rows::<3>(0) - vm.fixed_rows::<3>(0)) / (2.0 * DRIFT_EPS_S);
+                let row = (k * CORNERS + c) * 3;
+                contact_a.view_mut((row, 0), (3, nv)).copy_from(&jl);
+                for i in 0..3 {
+                    contact_b[row + i] = -drift[i] - kv * vel[i];
+                }
+                for (e, edge) in edges.iter().enumerate() {
+                    let col = (k * CORNERS + c) * EDGES + e;
+                    phi.column_mut(col).copy_from(&(jl.transpose() * edge));
+                }
+            }
+        }
+        (phi, contact_a, contact_b)
+    }
+
+    /// (5) The swing soles towards their goals (PD accelerations, capped).
+    #[allow(clippy::too_many_arguments)]
+    fn add_swing_rows(
+        &mut self,
+        model: &RobotModel,
+        d: &Drift<'_>,
+        goals: &TsidGoals<'_>,
+        gains: &BalanceGains,
+        n: usize,
+        h: &mut DMatrix<f64>,
+        g: &mut DVector<f64>,
+    ) {
+        let nv = model.nv();
+        for s in 0..2 {
+            let Some(goal) = goals.swing[s] else { continue };
+            let link = self.soles[s];
+            let zero = Vector3::zeros();
+            let vp = self.point_velocity(model, &d.plus, link, &zero, &d.v);
+            let vm = self.point_velocity(model, &d.minus, link, &zero, &d.v);
+            model.point_jacobian_into(d.fk, link, &zero, &mut self.jac);
+            let tw = &self.jac * &d.v;
+            let drift = (vp - vm) / (2.0 * DRIFT_EPS_S);
+            let pose = d.fk.poses[link];
+            let kp = gains.tsid_swing_kp;
+            let kd = kd_of(kp);
+            let cap = |x: Vector3<f64>, max: f64| {
+                if x.norm() > max {
+                    x * (max / x.norm())
+                } else {
+                    x
+                }
+            };
+            let lin = cap(
+                (goal.pose.translation.vector - pose.translation.vector) * kp
+                    + (goal.lin_vel - tw.fixed_rows::<3>(0)) * kd,
+                gains.tsid_swing_max_acc,
+            );
+            let rot = cap(
+                (goal.pose.rotation * pose.rotation.inverse()).scaled_axis() * kp
+                    + (goal.ang_vel - tw.fixed_rows::<3>(3)) * kd,
+                gains.tsid_swing_max_acc / SOLE_HALF_LENGTH_M,
+            );
+            let mut a = DMatrix::zeros(6, n);
+            a.view_mut((0, 0), (6, nv)).copy_from(&self.jac);
+            let mut b = DVector::zeros(6);
+            for i in 0..3 {
+                b[i] = lin[i] - drift[i];
+                b[3 + i] = rot[i] - drift[3 + i];
+            }
+            add_rows(h, g, &a, &b, gains.tsid_swing_weight);
+        }
+    }
+
+    /// (6) The posture: PD accelerations of the joints, the legs with their own weight.
+    fn add_posture_rows(
+        &self,
+        cfg: &Configuration,
+        v: &[f64],
+        goals: &TsidGoals<'_>,
+        gains: &BalanceGains,
+        h: &mut DMatrix<f64>,
+        g: &mut DVector<f64>,
+    ) {
+        let ndof = self.leg.len();
+        let kp = gains.tsid_posture_kp;
+        let kd = kd_of(kp);
+        for d in 0..ndof {
+            let w = if self.leg[d] {
+                gains.tsid_leg_posture_weight
+            } else {
+                gains.tsid_posture_weight
+            };
+            let acc = kp * (goals.posture[d] - cfg.q[d]) + kd * (goals.posture_qd[d] - v[6 + d]);
+            h[(6 + d, 6 + d)] += w;
+            g[6 + d] -= w * acc;
+        }
+    }
+
+    /// The planted soles' contact forces and centres of pressure from the λ of the solution.
+    fn sole_wrenches(
+        &self,
+        fk: &LinkPoses,
+        planted: &[usize],
+        corners_local: &[Vector3<f64>; CORNERS],
+        edges: &[Vector3<f64>; EDGES],
+        lambda: &DVector<f64>,
+    ) -> ([Vector3<f64>; 2], [Vector3<f64>; 2]) {
+        let mut sole_force = [Vector3::zeros(); 2];
+        let mut sole_cop = self.soles.map(|l| fk.poses[l].translation.vector);
+        for (k, &s) in planted.iter().enumerate() {
+            let mut moment = Vector3::zeros();
+            for (c, off) in corners_local.iter().enumerate() {
+                let at = (fk.poses[self.soles[s]] * nalgebra::Point3::from(*off)).coords;
+                for (e, edge) in edges.iter().enumerate() {
+                    let f = edge * lambda[(k * CORNERS + c) * EDGES + e];
+                    sole_force[s] += f;
+                    moment += at * f.z;
+                }
+            }
+            if sole_force[s].z > 1e-9 {
+                sole_cop[s] = moment / sole_force[s].z;
+            }
+        }
+        (sole_force, sole_cop)
+    }
+
     /// Solves one tick at the measured state (`cfg`, `fk` its poses, `v` its generalized
     /// velocity) for `goals` with `gains`' weights.
     pub fn solve(
@@ -202,11 +391,15 @@ impl WholeBodyQp {
         }
         let bias = model.inverse_dynamics_at(fk, v, &vec![0.0; nv], &grav);
         // the configurations a little before and after, for the drift terms J̇ v
-        let fk_plus = model.forward_kinematics(&cfg.integrate(v, DRIFT_EPS_S));
-        let fk_minus = model.forward_kinematics(&cfg.integrate(v, -DRIFT_EPS_S));
+        let drift = Drift {
+            fk,
+            plus: model.forward_kinematics(&cfg.integrate(v, DRIFT_EPS_S)),
+            minus: model.forward_kinematics(&cfg.integrate(v, -DRIFT_EPS_S)),
+            v: vv.clone(),
+        };
+        let (fk_plus, fk_minus) = (&drift.plus, &drift.minus);
         let mut h = DMatrix::zeros(n, n);
         let mut g = DVector::zeros(n);
-        let kd_of = |kp: f64| 2.0 * kp.sqrt();
 
         // (1) dynamics, root rows (scaled to accelerations by the total mass)
         let mass = model.total_mass();
@@ -227,31 +420,8 @@ impl WholeBodyQp {
             Vector3::new(0.0, mu, 1.0),
             Vector3::new(0.0, -mu, 1.0),
         ];
-        // generalized force of each λ: J_cᵀ e (nv x nl)
-        let mut phi = DMatrix::zeros(nv, nl);
-        let mut contact_a = DMatrix::zeros(planted.len() * CORNERS * 3, n);
-        let mut contact_b = DVector::zeros(planted.len() * CORNERS * 3);
-        let kv = gains.tsid_contact_damping;
-        for (k, &s) in planted.iter().enumerate() {
-            let link = self.soles[s];
-            for (c, off) in corners_local.iter().enumerate() {
-                let vp = self.point_velocity(model, &fk_plus, link, off, &vv);
-                let vm = self.point_velocity(model, &fk_minus, link, off, &vv);
-                model.point_jacobian_into(fk, link, off, &mut self.jac);
-                let jl = self.jac.rows(0, 3).into_owned();
-                let vel = &jl * &vv;
-                let drift = (vp.fixed_rows::<3>(0) - vm.fixed_rows::<3>(0)) / (2.0 * DRIFT_EPS_S);
-                let row = (k * CORNERS + c) * 3;
-                contact_a.view_mut((row, 0), (3, nv)).copy_from(&jl);
-                for i in 0..3 {
-                    contact_b[row + i] = -drift[i] - kv * vel[i];
-                }
-                for (e, edge) in edges.iter().enumerate() {
-                    let col = (k * CORNERS + c) * EDGES + e;
-                    phi.column_mut(col).copy_from(&(jl.transpose() * edge));
-                }
-            }
-        }
+        let (phi, contact_a, contact_b) =
+            self.contact_rows(model, &drift, &planted, &corners_local, &edges, gains, n);
         {
             let mut a = DMatrix::zeros(6, n);
             a.view_mut((0, 0), (6, nv)).copy_from(&m.rows(0, 6));
@@ -279,8 +449,8 @@ impl WholeBodyQp {
         // (3) CoM, horizontal
         let jc = model.com_jacobian(fk);
         let com_drift = {
-            let vp = model.com_jacobian(&fk_plus) * &vv;
-            let vm = model.com_jacobian(&fk_minus) * &vv;
+            let vp = model.com_jacobian(fk_plus) * &vv;
+            let vm = model.com_jacobian(fk_minus) * &vv;
             (vp - vm) / (2.0 * DRIFT_EPS_S)
         };
         {
@@ -300,78 +470,9 @@ impl WholeBodyQp {
             let b = DVector::from_vec(vec![-gains.tsid_com_z_damping * vz - drift[2]]);
             add_rows(&mut h, &mut g, &a, &b, gains.tsid_com_z_weight);
         }
-        // (4) pelvis height and orientation: the root's own accelerations
-        {
-            let p = cfg.base.translation.vector;
-            let kp = gains.tsid_pelvis_kp;
-            let az = kp * (goals.pelvis_height - p.z).clamp(-0.02, 0.02) - kd_of(kp) * v[2];
-            let e = (goals.pelvis_rotation * cfg.base.rotation.inverse()).scaled_axis();
-            let w = Vector3::new(v[3], v[4], v[5]);
-            let alpha = e * kp - w * kd_of(kp);
-            let wz = gains.tsid_height_weight;
-            h[(2, 2)] += wz;
-            g[2] -= wz * az;
-            let wz = gains.tsid_pelvis_weight;
-            for i in 0..3 {
-                h[(3 + i, 3 + i)] += wz;
-                g[3 + i] -= wz * alpha[i];
-            }
-        }
-        // (5) swing soles
-        for s in 0..2 {
-            let Some(goal) = goals.swing[s] else { continue };
-            let link = self.soles[s];
-            let zero = Vector3::zeros();
-            let vp = self.point_velocity(model, &fk_plus, link, &zero, &vv);
-            let vm = self.point_velocity(model, &fk_minus, link, &zero, &vv);
-            model.point_jacobian_into(fk, link, &zero, &mut self.jac);
-            let tw = &self.jac * &vv;
-            let drift = (vp - vm) / (2.0 * DRIFT_EPS_S);
-            let pose = fk.poses[link];
-            let kp = gains.tsid_swing_kp;
-            let kd = kd_of(kp);
-            let cap = |x: Vector3<f64>, max: f64| {
-                if x.norm() > max {
-                    x * (max / x.norm())
-                } else {
-                    x
-                }
-            };
-            let lin = cap(
-                (goal.pose.translation.vector - pose.translation.vector) * kp
-                    + (goal.lin_vel - tw.fixed_rows::<3>(0)) * kd,
-                gains.tsid_swing_max_acc,
-            );
-            let rot = cap(
-                (goal.pose.rotation * pose.rotation.inverse()).scaled_axis() * kp
-                    + (goal.ang_vel - tw.fixed_rows::<3>(3)) * kd,
-                gains.tsid_swing_max_acc / SOLE_HALF_LENGTH_M,
-            );
-            let mut a = DMatrix::zeros(6, n);
-            a.view_mut((0, 0), (6, nv)).copy_from(&self.jac);
-            let mut b = DVector::zeros(6);
-            for i in 0..3 {
-                b[i] = lin[i] - drift[i];
-                b[3 + i] = rot[i] - drift[3 + i];
-            }
-            add_rows(&mut h, &mut g, &a, &b, gains.tsid_swing_weight);
-        }
-        // (6) posture
-        {
-            let kp = gains.tsid_posture_kp;
-            let kd = kd_of(kp);
-            for d in 0..ndof {
-                let w = if self.leg[d] {
-                    gains.tsid_leg_posture_weight
-                } else {
-                    gains.tsid_posture_weight
-                };
-                let acc =
-                    kp * (goals.posture[d] - cfg.q[d]) + kd * (goals.posture_qd[d] - v[6 + d]);
-                h[(6 + d, 6 + d)] += w;
-                g[6 + d] -= w * acc;
-            }
-        }
+        add_pelvis_rows(cfg, v, goals, gains, &mut h, &mut g);
+        self.add_swing_rows(model, &drift, goals, gains, n, &mut h, &mut g);
+        self.add_posture_rows(cfg, v, goals, gains, &mut h, &mut g);
         // regularization
         for i in 0..nv {
             h[(i, i)] += 1e-6;
@@ -398,22 +499,8 @@ impl WholeBodyQp {
         let gen_force = &phi * &lambda;
         let tau_full = &m * &acc + &bias - &gen_force;
         let tau = (0..ndof).map(|d| tau_full[6 + d]).collect();
-        let mut sole_force = [Vector3::zeros(); 2];
-        let mut sole_cop = self.soles.map(|l| fk.poses[l].translation.vector);
-        for (k, &s) in planted.iter().enumerate() {
-            let mut moment = Vector3::zeros();
-            for (c, off) in corners_local.iter().enumerate() {
-                let at = (fk.poses[self.soles[s]] * nalgebra::Point3::from(*off)).coords;
-                for (e, edge) in edges.iter().enumerate() {
-                    let f = edge * lambda[(k * CORNERS + c) * EDGES + e];
-                    sole_force[s] += f;
-                    moment += at * f.z;
-                }
-            }
-            if sole_force[s].z > 1e-9 {
-                sole_cop[s] = moment / sole_force[s].z;
-            }
-        }
+        let (sole_force, sole_cop) =
+            self.sole_wrenches(fk, &planted, &corners_local, &edges, &lambda);
         let com_acc = &jc * &acc + com_drift;
         Ok(TsidSolution {
             acc,
@@ -428,7 +515,6 @@ impl WholeBodyQp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::balance::chain_dofs;
     use crate::robot::{g1_frames, load_g1, standing::standing_configuration};
 
     /// The G1 standing at rest, its poses, a QP for it and the default gains.
@@ -448,7 +534,7 @@ mod tests {
         let (model, table) = load_g1().unwrap();
         let soles =
             [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|f| model.link_index(f).unwrap());
-        let legs = soles.map(|l| chain_dofs(&model, l));
+        let legs = soles.map(|l| model.chain_dofs(l));
         let qp = WholeBodyQp::new(&model, &table, soles, &legs, 9.81);
         let cfg = standing_configuration(&model, &table);
         Fixture {

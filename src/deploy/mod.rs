@@ -5,14 +5,21 @@
 //! its simulated latency decides which prefix is stale, and the rest is blended into the
 //! active reference; the tracker follows that reference at 50 Hz with physics underneath.
 //!
-//! [`run_rollout`] runs one rollout of a scenario with a [`Variant`] and measures it.
+//! [`run_rollout`] runs one rollout of a scenario with a [`Variant`] and measures it;
+//! [`episode`] runs a tracker against a given reference (a clip replay, standing), and
+//! [`policy_run`] a learned policy under its own commands.
 
+pub mod episode;
 mod failure;
+pub mod fall;
+mod pipeline;
 mod planner;
+pub mod policy_run;
 mod rollout;
 mod stream;
 
 pub use failure::{CriterionFailure, RolloutFailure};
+pub use pipeline::feedback_frame;
 pub use planner::{Chunk, EePlanner};
 pub use rollout::{run_rollout, RolloutMetrics, RolloutResult, RolloutSetup, RolloutTick};
 pub use stream::{interpolate, ReferenceStream};
@@ -53,6 +60,10 @@ pub struct Variant {
     pub latency_s: Option<f64>,
     /// Frames over which a new generation is blended in.
     pub blend_frames: usize,
+    /// The generator checkpoint of a learned source; `None`: the shipped one
+    /// ([`crate::generator::wbumi::default_checkpoint_dir`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<std::path::PathBuf>,
 }
 
 /// The paper's WB-UMI replan latency on an RTX 4090 (s), the default simulated latency.
@@ -82,7 +93,14 @@ impl Variant {
         "wbumi-no-lookahead",
     ];
 
-    /// Looks a variant up by name.
+    /// The checkpoint folder a learned source loads.
+    pub fn checkpoint_dir(&self) -> std::path::PathBuf {
+        self.checkpoint
+            .clone()
+            .unwrap_or_else(crate::generator::wbumi::default_checkpoint_dir)
+    }
+
+    /// Looks a built-in variant up by name.
     pub fn named(name: &str) -> Result<Self, DeployError> {
         let v = match name {
             "ik" => Self {
@@ -92,6 +110,7 @@ impl Variant {
                 feedback: false,
                 latency_s: Some(PAPER_GENERATOR_LATENCY_S),
                 blend_frames: 8,
+                checkpoint: None,
             },
             "direct-ee" => Self {
                 name: "direct-ee".into(),
@@ -100,6 +119,7 @@ impl Variant {
                 feedback: false,
                 latency_s: Some(0.0),
                 blend_frames: 1,
+                checkpoint: None,
             },
             "wbumi" | "wbumi-no-feedback" | "wbumi-no-lookahead" => Self {
                 name: name.into(),
@@ -115,6 +135,7 @@ impl Variant {
                 feedback: name != "wbumi-no-feedback",
                 latency_s: Some(PAPER_GENERATOR_LATENCY_S),
                 blend_frames: 8,
+                checkpoint: None,
             },
             "replay" => Self {
                 name: "replay".into(),
@@ -123,6 +144,7 @@ impl Variant {
                 feedback: false,
                 latency_s: Some(0.0),
                 blend_frames: 1,
+                checkpoint: None,
             },
             _ => {
                 return Err(DeployError::UnknownVariant {

@@ -9,28 +9,21 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use super::failure::{CriterionFailure, RolloutFailure};
-use super::{EePlanner, ReferenceSource, ReferenceStream, Variant};
-use crate::control::{
-    make_tracker_with_gains, BalanceGains, GravityFeedForward, JointCommand, MeasuredState,
-    TrackerKind,
-};
-use crate::generator::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
-use crate::generator::ik_reference::IkGenerator;
-use crate::generator::{
-    EeFrame, Generator, GeneratorInput, SupportSchedule, FPS, HISTORY, LOOK_AHEAD, PRIMITIVE,
-};
+use super::pipeline::{make_generator, Pipeline};
+use super::{EePlanner, ReferenceSource, Variant};
+use crate::control::{BalanceGains, GravityFeedForward};
+use crate::deploy::episode::{frame_mpjpe_root_relative_cm, TickRecord};
+use crate::deploy::fall::{fall_of, tilt_deg};
+use crate::generator::{EeFrame, SupportSchedule};
+use crate::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
+use crate::interface::{JointCommand, MeasuredState, Tracker};
 use crate::metrics;
-use crate::motion::Reference;
+use crate::motion::{Motion, Reference};
 use crate::robot::standing::{ground_height_offset, standing_configuration};
 use crate::robot::{g1_frames, ActuatorTable, Configuration, RobotModel};
 use crate::scenario::{EeScript, GripperAction, Scenario, SuccessSpec};
-use crate::sim::episode::{frame_mpjpe_root_relative_cm, tilt_deg, TickRecord};
-use crate::sim::{ContactPoint, RobotSim, SimConfig};
-
-/// The upright criterion of every scenario: pelvis above this height (m) ...
-pub const UPRIGHT_PELVIS_M: f64 = 0.5;
-/// ... and base tilt below this angle (deg), throughout.
-pub const UPRIGHT_TILT_DEG: f64 = 45.0;
+use crate::sim::{RobotSim, SimConfig};
+use crate::trackers::{make_tracker_with_gains, TrackerKind};
 
 /// Everything one rollout needs.
 pub struct RolloutSetup<'a> {
@@ -213,6 +206,41 @@ struct Series {
 }
 
 impl Series {
+    /// Records a tick's EE targets and executed poses, ankles and sole forces.
+    fn push(
+        &mut self,
+        targets: &[Isometry3<f64>; 2],
+        executed: &[Isometry3<f64>; 2],
+        ankles: &[Isometry3<f64>; 2],
+        measured: &MeasuredState,
+    ) {
+        for h in 0..2 {
+            self.target_pos[h].push(targets[h].translation.vector);
+            self.exec_pos[h].push(executed[h].translation.vector);
+            self.target_rot[h].push(quat(&targets[h].rotation));
+            self.exec_rot[h].push(quat(&executed[h].rotation));
+            self.ankles[h].push(ankles[h].translation.vector);
+            self.sole_force_n[h].push(measured.feet[h].normal_force_n.max(0.0));
+        }
+    }
+
+    /// Records a tick's whole-body figures against the reference (not for the direct-EE IK,
+    /// which has no whole-body reference).
+    fn push_whole_body(
+        &mut self,
+        model: &RobotModel,
+        measured: &MeasuredState,
+        reference: &Reference,
+    ) {
+        self.mpjpe.push(frame_mpjpe_root_relative_cm(
+            model,
+            &measured.config,
+            &reference.config,
+        ));
+        self.ref_q.push(reference.config.q.clone());
+        self.exec_q.push(measured.config.q.clone());
+    }
+
     fn metrics(&self, fps: f64, whole_body: bool) -> Result<RolloutMetrics, metrics::MetricError> {
         let mut m = RolloutMetrics::default();
         let (mut loaded, mut inferred) = (Vec::new(), Vec::new());
@@ -243,19 +271,6 @@ impl Series {
             m.joint_rot_deg = Some(metrics::aggregate::mean_over_frames("joint rot", &jr)?);
         }
         Ok(m)
-    }
-}
-
-/// Mixes measured joints and base tilt into a reference history frame (eq.
-/// `eq:deployment-feedback`): joints and roll/pitch measured, root position and yaw reference.
-pub fn feedback_frame(reference: &Configuration, measured: &Configuration) -> Configuration {
-    let yaw_ref = reference.base.rotation.euler_angles().2;
-    let yaw_meas = measured.base.rotation.euler_angles().2;
-    let tilt = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw_meas) * measured.base.rotation;
-    let rotation = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_ref) * tilt;
-    Configuration {
-        base: Isometry3::from_parts(reference.base.translation, rotation),
-        q: measured.q.clone(),
     }
 }
 
@@ -347,12 +362,61 @@ impl DirectEe {
             .map_err(|e| e.to_string())?;
         Ok(self.config.clone())
     }
+
+    /// The reference of one control tick: the step's configuration, its velocity the
+    /// difference from the last.
+    fn reference(&mut self, ee: &EeFrame, dt: f64) -> Result<Reference, RolloutFailure> {
+        let prev = self.config.clone();
+        let c = self.step(ee, dt).map_err(RolloutFailure::generator)?;
+        let qd = c.q.iter().zip(&prev.q).map(|(a, b)| (a - b) / dt).collect();
+        Ok(Reference { config: c, qd })
+    }
 }
 
-struct PendingGeneration {
-    available_s: f64,
-    first_frame: i64,
-    frames: Vec<Configuration>,
+/// The model frames a rollout measures, left and right.
+struct Frames {
+    hands: [usize; 2],
+    soles: [usize; 2],
+    ankles: [usize; 2],
+}
+
+impl Frames {
+    fn of(model: &RobotModel) -> Result<Self, RolloutFailure> {
+        let pair = |names: [&str; 2]| {
+            names
+                .map(|n| model.link_index(n))
+                .iter()
+                .copied()
+                .collect::<Option<Vec<usize>>>()
+                .map(|v| [v[0], v[1]])
+                .ok_or_else(|| {
+                    RolloutFailure::setup(format!(
+                        "model has no frame {} or {}",
+                        names[0], names[1]
+                    ))
+                })
+        };
+        Ok(Self {
+            hands: pair([g1_frames::LEFT_HAND, g1_frames::RIGHT_HAND])?,
+            soles: pair([g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE])?,
+            ankles: pair([g1_frames::LEFT_ANKLE, g1_frames::RIGHT_ANKLE])?,
+        })
+    }
+}
+
+/// A scenario's motion clip, lifted onto the ground.
+struct Clip<'a> {
+    motion: &'a Motion,
+    /// The lift (m) that puts its first frame on the ground.
+    dz: f64,
+}
+
+impl Clip<'_> {
+    fn frame(&self, t: f64) -> Reference {
+        let mut r = self.motion.reference(t);
+        r.config.base.translation.vector.z += self.dz;
+        r
+    }
 }
 
 /// Runs one rollout. Never panics on bad physics or a failing generator: the rollout is then
@@ -378,108 +442,51 @@ fn rollout_inner(
     mut observer: Option<&mut dyn FnMut(&RolloutTick<'_>)>,
 ) -> Result<(), RolloutFailure> {
     let (model, scenario, variant) = (setup.model, setup.scenario, setup.variant);
-    let link = |name: &str| {
-        model
-            .link_index(name)
-            .ok_or_else(|| RolloutFailure::setup(format!("model has no frame {name}")))
-    };
-    let hands = [link(g1_frames::LEFT_HAND)?, link(g1_frames::RIGHT_HAND)?];
-    let sole_links = [link(g1_frames::LEFT_SOLE)?, link(g1_frames::RIGHT_SOLE)?];
-    let ankles = [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?];
-
-    // initial state: the standing pose (or the scenario clip's first frame) with seeded
-    // joint noise, on the ground
-    let clip = scenario.loaded_motion.as_deref();
-    let clip_dz = clip.map_or(0.0, |m| ground_height_offset(model, &m.frame(0)));
-    let clip_frame = |t: f64| {
-        let mut r = clip.expect("checked").reference(t);
-        r.config.base.translation.vector.z += clip_dz;
-        r
-    };
-    let mut initial = match clip {
-        Some(_) => clip_frame(0.0).config,
-        None => standing_configuration(model, setup.table),
-    };
+    let Frames {
+        hands,
+        soles: sole_links,
+        ankles,
+    } = Frames::of(model)?;
+    let clip = scenario.loaded_motion.as_deref().map(|motion| Clip {
+        motion,
+        dz: ground_height_offset(model, &motion.frame(0)),
+    });
+    let clip_frame = |t: f64| clip.as_ref().expect("checked").frame(t);
     if variant.source == ReferenceSource::Replay && clip.is_none() {
         return Err(RolloutFailure::setup(format!(
             "the replay variant needs a scenario with a motion; {} has none",
             scenario.name
         )));
     }
-    if scenario.initial.joint_noise_rad > 0.0 {
-        let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ 0x1b87_3593);
-        let n =
-            Normal::new(0.0, scenario.initial.joint_noise_rad).map_err(RolloutFailure::setup)?;
-        for (d, q) in initial.q.iter_mut().enumerate() {
-            let lim = model.joints[model.dof_joints[d]].limits;
-            *q = (*q + n.sample(&mut rng)).clamp(lim.lower, lim.upper);
-        }
-        initial.base.translation.vector.z += ground_height_offset(model, &initial);
-    }
+    let initial = initial_configuration(setup, clip.as_ref().map(|c| c.frame(0.0).config))?;
     let fk0 = model.forward_kinematics(&initial);
     let hands0 = [fk0.poses[hands[0]], fk0.poses[hands[1]]];
     let soles0 = [fk0.poses[sole_links[0]], fk0.poses[sole_links[1]]];
 
-    let script = match clip {
+    let script = match &clip {
         // the clip's own hands, unless the scenario scripts them
-        Some(m) if scenario.keyframes.is_empty() && scenario.ee_samples.is_none() => {
-            let mut samples: [Vec<(f64, Isometry3<f64>)>; 2] = [Vec::new(), Vec::new()];
-            for k in 0..m.len() {
-                let t = k as f64 / m.fps;
-                let fk = model.forward_kinematics(&clip_frame(t).config);
-                for h in 0..2 {
-                    samples[h].push((t, fk.poses[hands[h]]));
-                }
-            }
-            EeScript::from_samples(samples)
+        Some(c) if scenario.keyframes.is_empty() && scenario.ee_samples.is_none() => {
+            clip_hands(model, c.motion.len(), c.motion.fps, &clip_frame, hands)
         }
         _ => EeScript::new(scenario, hands0),
     };
-    let mut planner = EePlanner::new(
+    let planner = EePlanner::new(
         &scenario.planner,
         script,
         hands0,
         ChaCha8Rng::seed_from_u64(setup.seed ^ 0x9e37_79b9_7f4a_7c15),
     );
-    let support = support_schedule(scenario, soles0);
 
     let control_dt = 1.0 / setup.control_hz;
-    let ratio = control_dt / setup.sim.dt;
-    let steps_per_tick = ratio.round() as usize;
-    if steps_per_tick == 0 || (ratio - steps_per_tick as f64).abs() > 1e-6 {
-        return Err(RolloutFailure::setup(format!(
-            "physics step {} s must divide the control period {} s",
-            setup.sim.dt, control_dt
-        )));
-    }
-    let default_gains = BalanceGains::default();
-    let mut tracker = make_tracker_with_gains(
-        setup.tracker,
-        model,
-        setup.table,
-        GravityFeedForward::Stance,
-        control_dt,
-        setup.balance_gains.unwrap_or(&default_gains),
-    )
-    .map_err(RolloutFailure::setup)?;
-    let mut sim =
-        RobotSim::new(model, setup.table, setup.sim, &initial).map_err(RolloutFailure::setup)?;
-    sim.add_scene(scenario).map_err(RolloutFailure::setup)?;
+    let steps_per_tick = steps_per_tick(setup.sim.dt, control_dt)?;
+    let (mut tracker, mut sim) = tracker_and_world(setup, &initial, control_dt)?;
 
-    let mut generator: Option<Box<dyn Generator>> = match variant.source {
-        ReferenceSource::Ik => Some(Box::new(
-            IkGenerator::new(model, initial.q.clone()).map_err(RolloutFailure::generator)?,
-        )),
-        ReferenceSource::Wbumi { look_ahead } => Some(Box::new(
-            crate::generator::wbumi::WbumiGenerator::load(
-                &crate::generator::wbumi::default_checkpoint_dir(),
-                model,
-                look_ahead,
-            )
-            .map_err(RolloutFailure::generator)?,
-        )),
-        _ => None,
-    };
+    let mut pipeline = Pipeline::new(
+        planner,
+        support_schedule(scenario, soles0),
+        make_generator(model, variant, &initial)?,
+        &initial,
+    );
     let mut direct = match variant.source {
         ReferenceSource::DirectEe => {
             Some(DirectEe::new(model, &initial, soles0).map_err(RolloutFailure::generator)?)
@@ -488,13 +495,6 @@ fn rollout_inner(
     };
     let replay = variant.source == ReferenceSource::Replay;
 
-    let mut stream = ReferenceStream::holding(&initial, -(HISTORY as i64), (2 * PRIMITIVE) as i64);
-    let mut measured_frames: Vec<Configuration> = Vec::new(); // frame n -> measured at frame n
-    let mut ee_log: Vec<EeFrame> = Vec::new(); // frame n -> target issued at frame n
-    let mut pending: Option<PendingGeneration> = None;
-    let mut next_boundary: i64 = 0;
-    let mut look_ahead: Vec<[Vector3<f64>; 2]> = Vec::new();
-    let mut gen_wall = 0.0;
     let mut series = Series {
         weight_n: model.total_mass() * 9.81,
         ..Series::default()
@@ -506,93 +506,14 @@ fn rollout_inner(
     for tick in 0..ticks {
         let t = tick as f64 * control_dt;
         let measured: MeasuredState = sim.measure();
-        // the DP stand-in observes the hands from the measured state (10 Hz)
-        if planner.observation_due(t) {
-            let fk = model.forward_kinematics(&measured.config);
-            planner.observe(t, [fk.poses[hands[0]], fk.poses[hands[1]]]);
+        if let Some(wall_s) = pipeline.advance(t, &measured, model, hands, variant, setup.seed)? {
+            result.generator_calls += 1;
+            result.generator_call_wall_s.push(wall_s);
         }
-        planner.update(t);
-        // frames passed since the last tick
-        let frame_now = (t * FPS + 1e-9).floor() as i64;
-        while (measured_frames.len() as i64) <= frame_now {
-            let n = measured_frames.len() as f64;
-            measured_frames.push(measured.config.clone());
-            ee_log.push(planner.target(n / FPS));
-        }
-        // replanning boundary: call the generator on the state of that frame
-        if let Some(generator) = generator.as_mut() {
-            if frame_now >= next_boundary {
-                let nb = next_boundary;
-                let history: Vec<Configuration> = (nb - HISTORY as i64 + 1..=nb)
-                    .map(|j| {
-                        let r = stream.frame(j).clone();
-                        if variant.feedback {
-                            let m = &measured_frames[j.max(0) as usize];
-                            feedback_frame(&r, m)
-                        } else {
-                            r
-                        }
-                    })
-                    .collect();
-                // H + 2F + K frames: the second primitive's window is advanced by F
-                let ee: Vec<EeFrame> = (nb - HISTORY as i64 + 1
-                    ..=nb + (2 * PRIMITIVE + LOOK_AHEAD) as i64)
-                    .map(|j| {
-                        if j <= frame_now {
-                            ee_log[j.max(0) as usize]
-                        } else {
-                            planner.target(j as f64 / FPS)
-                        }
-                    })
-                    .collect();
-                look_ahead = (0..LOOK_AHEAD / crate::generator::LOOK_AHEAD_STRIDE)
-                    .map(|k| {
-                        let e = &ee[HISTORY + PRIMITIVE + k * crate::generator::LOOK_AHEAD_STRIDE];
-                        [e.left.translation.vector, e.right.translation.vector]
-                    })
-                    .collect();
-                let input = GeneratorInput {
-                    history: &history,
-                    ee_targets: &ee,
-                    support: Some(&support),
-                    time_s: nb as f64 / FPS,
-                    seed: setup.seed ^ (nb as u64).wrapping_mul(0x2545_f491_4f6c_dd1d),
-                };
-                let out = generator.generate(&input).map_err(|e| {
-                    RolloutFailure::generator(format!("generator at frame {nb}: {e}"))
-                })?;
-                result.generator_calls += 1;
-                gen_wall += out.wall_s;
-                result.generator_call_wall_s.push(out.wall_s);
-                let latency = variant.latency_s.unwrap_or(out.wall_s);
-                pending = Some(PendingGeneration {
-                    available_s: nb as f64 / FPS + latency,
-                    first_frame: nb + 1,
-                    frames: out.primitives.into_iter().flatten().collect(),
-                });
-                next_boundary += PRIMITIVE as i64;
-            }
-        }
-        if pending.as_ref().is_some_and(|p| p.available_s <= t + 1e-9) {
-            let p = pending.take().expect("checked");
-            // the first frame not yet reached by playback
-            let first_exec = (t * FPS).floor() as i64 + 1;
-            stream.merge(p.first_frame, &p.frames, first_exec, variant.blend_frames);
-        }
+        let (planner, stream) = (&pipeline.planner, &pipeline.stream);
         let targets = planner.target(t);
         let reference = match direct.as_mut() {
-            Some(d) => {
-                let prev = d.config.clone();
-                let c = d
-                    .step(&targets, control_dt)
-                    .map_err(RolloutFailure::generator)?;
-                let qd =
-                    c.q.iter()
-                        .zip(&prev.q)
-                        .map(|(a, b)| (a - b) / control_dt)
-                        .collect();
-                Reference { config: c, qd }
-            }
+            Some(d) => d.reference(&targets, control_dt)?,
             None if replay => clip_frame(t),
             None => stream.sample(t),
         };
@@ -612,90 +533,68 @@ fn rollout_inner(
 
         // metrics of this tick (ground truth from the simulator: the observer, not the robot)
         let exec = [sim.link_pose(hands[0]), sim.link_pose(hands[1])];
-        let tgt = [targets.left, targets.right];
-        for h in 0..2 {
-            series.target_pos[h].push(tgt[h].translation.vector);
-            series.exec_pos[h].push(exec[h].translation.vector);
-            series.target_rot[h].push(quat(&tgt[h].rotation));
-            series.exec_rot[h].push(quat(&exec[h].rotation));
-            series.ankles[h].push(sim.link_pose(ankles[h]).translation.vector);
-            series.sole_force_n[h].push(measured.feet[h].normal_force_n.max(0.0));
-        }
+        let ankle = [sim.link_pose(ankles[0]), sim.link_pose(ankles[1])];
+        series.push(&[targets.left, targets.right], &exec, &ankle, &measured);
         if direct.is_none() {
-            series.mpjpe.push(frame_mpjpe_root_relative_cm(
-                model,
-                &measured.config,
-                &reference.config,
-            ));
-            series.ref_q.push(reference.config.q.clone());
-            series.exec_q.push(measured.config.q.clone());
+            series.push_whole_body(model, &measured, &reference);
         }
         if let Some(obs) = observer.as_mut() {
-            let contacts: Vec<ContactPoint> = sim.ground_contacts();
-            let objects = (0..sim.num_objects())
-                .map(|i| (sim.object_name(i).to_string(), sim.object_pose(i)))
-                .collect();
             obs(&RolloutTick {
                 tick: TickRecord {
                     measured: &measured,
                     reference: &reference,
                     command: &cmd,
-                    contacts,
-                    balance: tracker.telemetry(),
+                    contacts: sim.ground_contacts(),
+                    telemetry: tracker.telemetry(),
                 },
                 ee_targets: targets,
                 ee_executed: exec,
-                look_ahead: &look_ahead,
-                objects,
+                look_ahead: &pipeline.look_ahead,
+                objects: object_poses(&sim),
             });
         }
 
         sim.apply_command(&cmd);
-        // gripper events due in this tick
-        while gripper_next < events.len() && events[gripper_next].t < t + control_dt - 1e-9 {
-            let e = &events[gripper_next];
-            let h = e.hand.index();
-            match e.action {
-                GripperAction::Close => {
-                    if sim.gripper_close(h, hands[h], e.grasp_radius_m).is_none() {
-                        result.missed_grasps += 1;
-                    }
-                }
-                GripperAction::Open => {
-                    sim.gripper_open(h);
-                }
+        let due = events[gripper_next..]
+            .iter()
+            .take_while(|e| e.t < t + control_dt - 1e-9);
+        for event in due {
+            if !apply_gripper_event(&mut sim, event, hands) {
+                result.missed_grasps += 1;
             }
             gripper_next += 1;
         }
-        for _ in 0..steps_per_tick {
-            sim.step().map_err(|e| RolloutFailure::Diverged {
-                message: e.to_string(),
-            })?;
-        }
+        step_physics(&mut sim, steps_per_tick)?;
         result.sim_seconds = sim.time();
-        let base = sim.measure().config.base;
-        let z = base.translation.vector.z;
-        let tilt = tilt_deg(&base);
-        if z < UPRIGHT_PELVIS_M || tilt > UPRIGHT_TILT_DEG {
+        if let Some(fell) = fall_now(&sim) {
             result.upright = false;
             result.fall_time_s = Some(sim.time());
-            result.failure = Some(RolloutFailure::Fell {
-                time_s: sim.time(),
-                pelvis_m: z,
-                tilt_deg: tilt,
-            });
+            result.failure = Some(fell);
             break;
         }
     }
-    result.executed = measured_frames;
+    result.executed = std::mem::take(&mut pipeline.measured_frames);
     result.switch_times_s = tracker.switch_times().map(<[f64]>::to_vec);
+    finish(setup, result, &pipeline, &series, direct.is_none(), &sim)
+}
+
+/// The rollout's figures once its ticks are run: the generator's mean wall time, the
+/// metrics, and (upright to the end) the success criteria.
+fn finish(
+    setup: &RolloutSetup<'_>,
+    result: &mut RolloutResult,
+    pipeline: &Pipeline,
+    series: &Series,
+    whole_body: bool,
+    sim: &RobotSim,
+) -> Result<(), RolloutFailure> {
     result.generator_wall_s = if result.generator_calls > 0 {
-        gen_wall / result.generator_calls as f64
+        pipeline.gen_wall / result.generator_calls as f64
     } else {
         0.0
     };
     let m = series
-        .metrics(setup.control_hz, direct.is_none())
+        .metrics(setup.control_hz, whole_body)
         .map_err(|e| RolloutFailure::Metrics {
             message: e.to_string(),
         })?;
@@ -704,9 +603,141 @@ fn rollout_inner(
         return Ok(());
     }
     result.completed = true;
-    // success criteria at the end
+    if let Some(f) = unmet_criterion(setup.scenario, sim)? {
+        result.failure.get_or_insert(RolloutFailure::Criterion(f));
+    }
+    Ok(())
+}
+
+/// The physics steps per control tick: the control period must be a whole number of them.
+fn steps_per_tick(physics_dt: f64, control_dt: f64) -> Result<usize, RolloutFailure> {
+    let ratio = control_dt / physics_dt;
+    let steps = ratio.round() as usize;
+    if steps == 0 || (ratio - steps as f64).abs() > 1e-6 {
+        return Err(RolloutFailure::setup(format!(
+            "physics step {physics_dt} s must divide the control period {control_dt} s"
+        )));
+    }
+    Ok(steps)
+}
+
+/// The rollout's tracker, and its world: the robot in `initial` with the scenario's scene.
+fn tracker_and_world(
+    setup: &RolloutSetup<'_>,
+    initial: &Configuration,
+    control_dt: f64,
+) -> Result<(Box<dyn Tracker>, RobotSim), RolloutFailure> {
+    let model = setup.model;
+    let default_gains = BalanceGains::default();
+    let tracker = make_tracker_with_gains(
+        setup.tracker,
+        model,
+        setup.table,
+        GravityFeedForward::Stance,
+        control_dt,
+        setup.balance_gains.unwrap_or(&default_gains),
+    )
+    .map_err(RolloutFailure::setup)?;
+    let mut sim =
+        RobotSim::new(model, setup.table, setup.sim, initial).map_err(RolloutFailure::setup)?;
+    sim.add_scene(setup.scenario)
+        .map_err(RolloutFailure::setup)?;
+    Ok((tracker, sim))
+}
+
+/// Steps the physics `steps` times; a blow-up is the rollout's divergence.
+fn step_physics(sim: &mut RobotSim, steps: usize) -> Result<(), RolloutFailure> {
+    for _ in 0..steps {
+        sim.step().map_err(|e| RolloutFailure::Diverged {
+            message: e.to_string(),
+        })?;
+    }
+    Ok(())
+}
+
+/// A fall of the rollout (the absolute rule: a scenario's reference stays upright).
+fn fall_now(sim: &RobotSim) -> Option<RolloutFailure> {
+    fall_of(&sim.measure().config.base, None).map(|fall| RolloutFailure::Fell {
+        time_s: sim.time(),
+        pelvis_m: fall.pelvis_m,
+        tilt_deg: fall.tilt_deg,
+    })
+}
+
+/// The scene objects' names and poses, for an observer.
+fn object_poses(sim: &RobotSim) -> Vec<(String, Isometry3<f64>)> {
+    (0..sim.num_objects())
+        .map(|i| (sim.object_name(i).to_string(), sim.object_pose(i)))
+        .collect()
+}
+
+/// Closes or opens a gripper; false for a close that grasped nothing.
+fn apply_gripper_event(
+    sim: &mut RobotSim,
+    event: &crate::scenario::GripperEventSpec,
+    hands: [usize; 2],
+) -> bool {
+    let h = event.hand.index();
+    match event.action {
+        GripperAction::Close => sim
+            .gripper_close(h, hands[h], event.grasp_radius_m)
+            .is_some(),
+        GripperAction::Open => {
+            sim.gripper_open(h);
+            true
+        }
+    }
+}
+
+/// The rollout's start: the standing pose (or the scenario clip's first frame, `clip_start`)
+/// with seeded joint noise, on the ground.
+fn initial_configuration(
+    setup: &RolloutSetup<'_>,
+    clip_start: Option<Configuration>,
+) -> Result<Configuration, RolloutFailure> {
+    let (model, scenario) = (setup.model, setup.scenario);
+    let mut initial = clip_start.unwrap_or_else(|| standing_configuration(model, setup.table));
+    if scenario.initial.joint_noise_rad > 0.0 {
+        let mut rng = ChaCha8Rng::seed_from_u64(setup.seed ^ 0x1b87_3593);
+        let n =
+            Normal::new(0.0, scenario.initial.joint_noise_rad).map_err(RolloutFailure::setup)?;
+        for (d, q) in initial.q.iter_mut().enumerate() {
+            let lim = model.joints[model.dof_joints[d]].limits;
+            *q = (*q + n.sample(&mut rng)).clamp(lim.lower, lim.upper);
+        }
+        initial.base.translation.vector.z += ground_height_offset(model, &initial);
+    }
+    Ok(initial)
+}
+
+/// The EE script of a clip's own hands: their poses at each of its `frames`.
+fn clip_hands(
+    model: &RobotModel,
+    frames: usize,
+    fps: f64,
+    clip_frame: &dyn Fn(f64) -> Reference,
+    hands: [usize; 2],
+) -> EeScript {
+    let mut samples: [Vec<(f64, Isometry3<f64>)>; 2] = [Vec::new(), Vec::new()];
+    for k in 0..frames {
+        let t = k as f64 / fps;
+        let fk = model.forward_kinematics(&clip_frame(t).config);
+        for h in 0..2 {
+            samples[h].push((t, fk.poses[hands[h]]));
+        }
+    }
+    EeScript::from_samples(samples)
+}
+
+/// The first of the scenario's success criteria the end state does not meet, if any (all
+/// are checked: a criterion naming no object is an error wherever it stands).
+fn unmet_criterion(
+    scenario: &Scenario,
+    sim: &RobotSim,
+) -> Result<Option<CriterionFailure>, RolloutFailure> {
+    let mut first = None;
     for c in &scenario.success {
-        match c {
+        let failed = match c {
             SuccessSpec::DrawerClosed {
                 object,
                 tolerance_m,
@@ -715,15 +746,11 @@ fn rollout_inner(
                     .object_index(object)
                     .ok_or_else(|| RolloutFailure::setup(format!("no drawer {object}")))?;
                 let open = sim.drawer_opening(i).unwrap_or(f64::INFINITY);
-                if open > *tolerance_m {
-                    result.failure.get_or_insert(RolloutFailure::Criterion(
-                        CriterionFailure::DrawerOpen {
-                            object: object.clone(),
-                            open_m: open,
-                            tolerance_m: *tolerance_m,
-                        },
-                    ));
-                }
+                (open > *tolerance_m).then(|| CriterionFailure::DrawerOpen {
+                    object: object.clone(),
+                    open_m: open,
+                    tolerance_m: *tolerance_m,
+                })
             }
             SuccessSpec::ObjectInRegion {
                 object,
@@ -738,7 +765,7 @@ fn rollout_inner(
                 let v = p.translation.vector;
                 let inside = (0..3).all(|a| v[a] >= min[a] && v[a] <= max[a]);
                 let tilt = tilt_deg(&p);
-                let failed = if (0..2).any(|h| sim.held_object(h) == Some(i)) {
+                if (0..2).any(|h| sim.held_object(h) == Some(i)) {
                     Some(CriterionFailure::StillHeld {
                         object: object.clone(),
                     })
@@ -754,19 +781,18 @@ fn rollout_inner(
                     })
                 } else {
                     None
-                };
-                if let Some(f) = failed {
-                    result.failure.get_or_insert(RolloutFailure::Criterion(f));
                 }
             }
-        }
+        };
+        first = first.or(failed);
     }
-    Ok(())
+    Ok(first)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::deploy::feedback_frame;
 
     #[test]
     fn feedback_takes_joints_and_tilt_from_the_measurement_and_the_rest_from_the_reference() {

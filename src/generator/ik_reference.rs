@@ -7,11 +7,11 @@ use std::time::Instant;
 
 use nalgebra::UnitQuaternion;
 
-use super::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use super::{
     Generator, GeneratorError, GeneratorInput, GeneratorOutput, FPS, HISTORY, PRIMITIVE,
     PRIMITIVES_PER_REPLAN,
 };
+use crate::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::robot::RobotModel;
 
 /// The IK reference generator.

@@ -2,7 +2,6 @@
 //! [`Generator`] is the interface every generator implements (the IK reference here, the
 //! learned WB-UMI generator and replay/oracle generators later).
 
-pub mod ik;
 pub mod ik_reference;
 pub mod support;
 pub mod synth;
@@ -73,7 +72,7 @@ pub enum GeneratorError {
     Input(String),
     /// The IK failed.
     #[error(transparent)]
-    Ik(#[from] ik::IkError),
+    Ik(#[from] crate::ik::IkError),
     /// The model produced a non-finite value.
     #[error("generator {name} produced a non-finite value at frame {frame}")]
     NonFinite {

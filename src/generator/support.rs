@@ -9,7 +9,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 
-use super::ik::SoleTarget;
+use crate::ik::SoleTarget;
 
 /// A foot.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -17,10 +17,10 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use super::ik_reference::pelvis_facing;
 use super::support::{min_jerk, SupportSchedule};
 use super::{GeneratorError, FPS};
+use crate::ik::{IkSolver, IkTargets, IkWeights, SoleTarget};
 use crate::motion::npy::{NpyArray, NpyData};
 use crate::motion::{npz, Motion, MotionError};
 use crate::robot::{
@@ -148,6 +148,283 @@ fn hand_at(rest: &Isometry3<f64>, p: Vector3<f64>, pitch: f64) -> Isometry3<f64>
     )
 }
 
+/// What a program's keys are drawn around: the hands' rest poses, the soles, the side of a
+/// one-hand program (and its sign in y), the speed factor of its motions.
+#[derive(Clone, Copy)]
+struct Frame {
+    rest: [Isometry3<f64>; 2],
+    soles: [Isometry3<f64>; 2],
+    side: usize,
+    sgn: f64,
+    speed: f64,
+}
+
+/// One hand's reaches (low ones with the hand pitched down), each held, then back to rest.
+fn reach_keys(
+    f: &Frame,
+    category: &str,
+    keys: &mut Vec<Key>,
+    mut t: f64,
+    rng: &mut ChaCha8Rng,
+) -> f64 {
+    let Frame {
+        rest,
+        side,
+        sgn,
+        speed,
+        ..
+    } = *f;
+    let dur = |base: f64| base / speed;
+    let (zlo, zhi) = if category == "low_reach" {
+        (0.15, 0.4)
+    } else {
+        (0.45, 1.45)
+    };
+    for _ in 0..rng.random_range(1..=3) {
+        let p = Vector3::new(
+            rng.random_range(0.25..0.5),
+            sgn * rng.random_range(0.05..0.35),
+            rng.random_range(zlo..zhi),
+        );
+        let pitch = if p.z < 0.5 {
+            rng.random_range(0.4..1.0)
+        } else {
+            rng.random_range(-0.3..0.3)
+        };
+        t += dur(rng.random_range(0.8..1.5));
+        let mut h = [None, None];
+        h[side] = Some(hand_at(&rest[side], p, pitch));
+        keys.push(Key { t, hands: h });
+        t += rng.random_range(0.2..0.8);
+        keys.push(Key { t, hands: h });
+    }
+    t += dur(rng.random_range(0.8..1.5));
+    let mut h = [None, None];
+    h[side] = Some(rest[side]);
+    keys.push(Key { t, hands: h });
+    t
+}
+
+/// Both hands' reaches around a centre, each held, then back to rest.
+fn two_hand_reach_keys(f: &Frame, keys: &mut Vec<Key>, mut t: f64, rng: &mut ChaCha8Rng) -> f64 {
+    let Frame { rest, speed, .. } = *f;
+    let dur = |base: f64| base / speed;
+    for _ in 0..rng.random_range(1..=2) {
+        let c = Vector3::new(
+            rng.random_range(0.3..0.5),
+            rng.random_range(-0.1..0.1),
+            rng.random_range(0.35..1.3),
+        );
+        let half = rng.random_range(0.12..0.22);
+        let pitch = if c.z < 0.5 { 0.6 } else { 0.0 };
+        t += dur(rng.random_range(1.0..1.6));
+        let h = [
+            Some(hand_at(&rest[0], c + Vector3::new(0.0, half, 0.0), pitch)),
+            Some(hand_at(&rest[1], c - Vector3::new(0.0, half, 0.0), pitch)),
+        ];
+        keys.push(Key { t, hands: h });
+        t += rng.random_range(0.3..0.8);
+        keys.push(Key { t, hands: h });
+    }
+    t += dur(1.2);
+    keys.push(Key {
+        t,
+        hands: [Some(rest[0]), Some(rest[1])],
+    });
+    t
+}
+
+/// A pick low and a place higher with one hand, each held for the grasp, then rest.
+fn pick_place_keys(f: &Frame, keys: &mut Vec<Key>, mut t: f64, rng: &mut ChaCha8Rng) -> f64 {
+    let Frame {
+        rest,
+        side,
+        sgn,
+        speed,
+        ..
+    } = *f;
+    let dur = |base: f64| base / speed;
+    let a = Vector3::new(
+        rng.random_range(0.3..0.45),
+        sgn * rng.random_range(0.1..0.3),
+        rng.random_range(0.2..0.7),
+    );
+    let b = Vector3::new(
+        rng.random_range(0.3..0.5),
+        sgn * rng.random_range(-0.05..0.35),
+        rng.random_range(0.6..1.3),
+    );
+    for (p, pitch) in [(a, 0.6), (b, 0.0)] {
+        let mut h = [None, None];
+        h[side] = Some(hand_at(&rest[side], p, pitch));
+        t += dur(rng.random_range(0.9..1.5));
+        keys.push(Key { t, hands: h });
+        t += rng.random_range(0.3..0.6); // grasp / release
+        keys.push(Key { t, hands: h });
+    }
+    t += dur(1.2);
+    let mut h = [None, None];
+    h[side] = Some(rest[side]);
+    keys.push(Key { t, hands: h });
+    t
+}
+
+/// Both hands carrying while the feet walk, side-step or turn: the keys and the walk.
+fn carry_keys(
+    f: &Frame,
+    category: &str,
+    keys: &mut Vec<Key>,
+    mut t: f64,
+    rng: &mut ChaCha8Rng,
+) -> (f64, SupportSchedule) {
+    let Frame {
+        rest,
+        soles,
+        sgn,
+        speed,
+        ..
+    } = *f;
+    let dur = |base: f64| base / speed;
+    let c = Vector3::new(
+        rng.random_range(0.3..0.4),
+        0.0,
+        rng.random_range(0.75..0.95),
+    );
+    let half = rng.random_range(0.14..0.2);
+    let carry = [
+        Some(hand_at(&rest[0], c + Vector3::new(0.0, half, 0.0), 0.0)),
+        Some(hand_at(&rest[1], c - Vector3::new(0.0, half, 0.0), 0.0)),
+    ];
+    t += dur(1.2);
+    keys.push(Key { t, hands: carry });
+    let (dx, dy, dyaw, steps) = match category {
+        "carry_walk" => (
+            rng.random_range(0.5..1.5),
+            0.0,
+            0.0,
+            rng.random_range(4..=7),
+        ),
+        "carry_side_step" => (
+            0.0,
+            sgn * rng.random_range(0.15..0.45),
+            0.0,
+            rng.random_range(2..=4),
+        ),
+        _ => (
+            0.0,
+            0.0,
+            sgn * rng.random_range(0.6..1.6),
+            rng.random_range(3..=5),
+        ),
+    };
+    // Quasi-static walking: the CoM moves ~12 cm onto the stance foot in double
+    // support, and a 7 cm wide foot can decelerate it by at most ω²·3.5 cm ≈ 0.4 m/s²,
+    // so a min-jerk transfer needs about 1.2 s or more to be executable in physics.
+    let shift = rng.random_range(1.3..1.8);
+    let swing = rng.random_range(0.5..0.7);
+    let mut walk = SupportSchedule::walk(soles, dx, dy, dyaw, steps, shift, swing);
+    for s in &mut walk.steps {
+        s.lift_s += t;
+        s.land_s += t;
+    }
+    t = walk.end_s() + 0.6;
+    keys.push(Key { t, hands: carry });
+    t += dur(1.2);
+    keys.push(Key {
+        t,
+        hands: [Some(rest[0]), Some(rest[1])],
+    });
+    (t, walk)
+}
+
+/// One hand swung back, then fast forward and up to a release, then rest.
+fn toss_swing_keys(f: &Frame, keys: &mut Vec<Key>, mut t: f64, rng: &mut ChaCha8Rng) -> f64 {
+    let Frame {
+        rest,
+        side,
+        sgn,
+        speed,
+        ..
+    } = *f;
+    let dur = |base: f64| base / speed;
+    let back = Vector3::new(
+        rng.random_range(0.0..0.15),
+        sgn * rng.random_range(0.15..0.3),
+        rng.random_range(0.45..0.7),
+    );
+    let release = Vector3::new(
+        rng.random_range(0.35..0.5),
+        sgn * rng.random_range(0.05..0.25),
+        rng.random_range(1.0..1.4),
+    );
+    let mut h = [None, None];
+    h[side] = Some(hand_at(&rest[side], back, 0.3));
+    t += dur(1.0);
+    keys.push(Key { t, hands: h });
+    t += rng.random_range(0.2..0.4);
+    keys.push(Key { t, hands: h });
+    h[side] = Some(hand_at(&rest[side], release, -0.3));
+    t += rng.random_range(0.3..0.5); // the fast swing
+    keys.push(Key { t, hands: h });
+    t += rng.random_range(0.2..0.5);
+    keys.push(Key { t, hands: h });
+    h[side] = Some(rest[side]);
+    t += dur(1.2);
+    keys.push(Key { t, hands: h });
+    t
+}
+
+/// The CoM path of weight shifts towards a foot and back, feet planted.
+fn weight_shift_path(
+    f: &Frame,
+    mut t: f64,
+    rng: &mut ChaCha8Rng,
+) -> (f64, Vec<(f64, Vector2<f64>)>) {
+    let Frame { soles, .. } = *f;
+    let mid = (soles[0].translation.vector + soles[1].translation.vector).xy() * 0.5;
+    let mut path = vec![(0.0, mid)];
+    for _ in 0..rng.random_range(1..=3) {
+        let foot = if rng.random_bool(0.5) { 0 } else { 1 };
+        let towards = soles[foot].translation.vector.xy();
+        let k = rng.random_range(0.4..0.8);
+        // slow enough to be executable (see the walking programs)
+        t += rng.random_range(1.3..2.0);
+        path.push((t, mid.lerp(&towards, k)));
+        t += rng.random_range(0.2..0.8);
+        path.push((t, mid.lerp(&towards, k)));
+    }
+    t += rng.random_range(1.3..2.0);
+    path.push((t, mid));
+    (t, path)
+}
+
+/// Idle: a few centimetres of sway of both hands.
+fn idle_keys(f: &Frame, keys: &mut Vec<Key>, mut t: f64, rng: &mut ChaCha8Rng) -> f64 {
+    let Frame { rest, .. } = *f;
+    for _ in 0..rng.random_range(2..=4) {
+        t += rng.random_range(0.8..1.6);
+        let mut h = [None, None];
+        for (s, slot) in h.iter_mut().enumerate() {
+            let d = Vector3::new(
+                rng.random_range(-0.04..0.04),
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.04..0.04),
+            );
+            *slot = Some(Isometry3::from_parts(
+                Translation3::from(rest[s].translation.vector + d),
+                rest[s].rotation,
+            ));
+        }
+        keys.push(Key { t, hands: h });
+    }
+    t += 1.0;
+    keys.push(Key {
+        t,
+        hands: [Some(rest[0]), Some(rest[1])],
+    });
+    t
+}
+
 /// Draws one program of `category`.
 fn program(
     category: &'static str,
@@ -156,210 +433,33 @@ fn program(
     rng: &mut ChaCha8Rng,
 ) -> Program {
     let speed: f64 = rng.random_range(0.7..1.4);
-    let dur = |base: f64| base / speed;
     let mut keys = Vec::new();
     let mut support = SupportSchedule::double_support(soles);
     let mut com = None;
     let side = if rng.random_bool(0.5) { 0 } else { 1 };
     let sgn = if side == 0 { 1.0 } else { -1.0 };
     let mut t = rng.random_range(0.2..0.6);
+    let f = Frame {
+        rest,
+        soles,
+        side,
+        sgn,
+        speed,
+    };
     match category {
-        "reach" | "low_reach" => {
-            let (zlo, zhi) = if category == "low_reach" {
-                (0.15, 0.4)
-            } else {
-                (0.45, 1.45)
-            };
-            for _ in 0..rng.random_range(1..=3) {
-                let p = Vector3::new(
-                    rng.random_range(0.25..0.5),
-                    sgn * rng.random_range(0.05..0.35),
-                    rng.random_range(zlo..zhi),
-                );
-                let pitch = if p.z < 0.5 {
-                    rng.random_range(0.4..1.0)
-                } else {
-                    rng.random_range(-0.3..0.3)
-                };
-                t += dur(rng.random_range(0.8..1.5));
-                let mut h = [None, None];
-                h[side] = Some(hand_at(&rest[side], p, pitch));
-                keys.push(Key { t, hands: h });
-                t += rng.random_range(0.2..0.8);
-                keys.push(Key { t, hands: h });
-            }
-            t += dur(rng.random_range(0.8..1.5));
-            let mut h = [None, None];
-            h[side] = Some(rest[side]);
-            keys.push(Key { t, hands: h });
-        }
-        "two_hand_reach" => {
-            for _ in 0..rng.random_range(1..=2) {
-                let c = Vector3::new(
-                    rng.random_range(0.3..0.5),
-                    rng.random_range(-0.1..0.1),
-                    rng.random_range(0.35..1.3),
-                );
-                let half = rng.random_range(0.12..0.22);
-                let pitch = if c.z < 0.5 { 0.6 } else { 0.0 };
-                t += dur(rng.random_range(1.0..1.6));
-                let h = [
-                    Some(hand_at(&rest[0], c + Vector3::new(0.0, half, 0.0), pitch)),
-                    Some(hand_at(&rest[1], c - Vector3::new(0.0, half, 0.0), pitch)),
-                ];
-                keys.push(Key { t, hands: h });
-                t += rng.random_range(0.3..0.8);
-                keys.push(Key { t, hands: h });
-            }
-            t += dur(1.2);
-            keys.push(Key {
-                t,
-                hands: [Some(rest[0]), Some(rest[1])],
-            });
-        }
-        "pick_place" => {
-            let a = Vector3::new(
-                rng.random_range(0.3..0.45),
-                sgn * rng.random_range(0.1..0.3),
-                rng.random_range(0.2..0.7),
-            );
-            let b = Vector3::new(
-                rng.random_range(0.3..0.5),
-                sgn * rng.random_range(-0.05..0.35),
-                rng.random_range(0.6..1.3),
-            );
-            for (p, pitch) in [(a, 0.6), (b, 0.0)] {
-                let mut h = [None, None];
-                h[side] = Some(hand_at(&rest[side], p, pitch));
-                t += dur(rng.random_range(0.9..1.5));
-                keys.push(Key { t, hands: h });
-                t += rng.random_range(0.3..0.6); // grasp / release
-                keys.push(Key { t, hands: h });
-            }
-            t += dur(1.2);
-            let mut h = [None, None];
-            h[side] = Some(rest[side]);
-            keys.push(Key { t, hands: h });
-        }
+        "reach" | "low_reach" => t = reach_keys(&f, category, &mut keys, t, rng),
+        "two_hand_reach" => t = two_hand_reach_keys(&f, &mut keys, t, rng),
+        "pick_place" => t = pick_place_keys(&f, &mut keys, t, rng),
         "carry_walk" | "carry_side_step" | "carry_turn" => {
-            let c = Vector3::new(
-                rng.random_range(0.3..0.4),
-                0.0,
-                rng.random_range(0.75..0.95),
-            );
-            let half = rng.random_range(0.14..0.2);
-            let carry = [
-                Some(hand_at(&rest[0], c + Vector3::new(0.0, half, 0.0), 0.0)),
-                Some(hand_at(&rest[1], c - Vector3::new(0.0, half, 0.0), 0.0)),
-            ];
-            t += dur(1.2);
-            keys.push(Key { t, hands: carry });
-            let (dx, dy, dyaw, steps) = match category {
-                "carry_walk" => (
-                    rng.random_range(0.5..1.5),
-                    0.0,
-                    0.0,
-                    rng.random_range(4..=7),
-                ),
-                "carry_side_step" => (
-                    0.0,
-                    sgn * rng.random_range(0.15..0.45),
-                    0.0,
-                    rng.random_range(2..=4),
-                ),
-                _ => (
-                    0.0,
-                    0.0,
-                    sgn * rng.random_range(0.6..1.6),
-                    rng.random_range(3..=5),
-                ),
-            };
-            // Quasi-static walking: the CoM moves ~12 cm onto the stance foot in double
-            // support, and a 7 cm wide foot can decelerate it by at most ω²·3.5 cm ≈ 0.4 m/s²,
-            // so a min-jerk transfer needs about 1.2 s or more to be executable in physics.
-            let shift = rng.random_range(1.3..1.8);
-            let swing = rng.random_range(0.5..0.7);
-            let mut walk = SupportSchedule::walk(soles, dx, dy, dyaw, steps, shift, swing);
-            for s in &mut walk.steps {
-                s.lift_s += t;
-                s.land_s += t;
-            }
-            t = walk.end_s() + 0.6;
-            support = walk;
-            keys.push(Key { t, hands: carry });
-            t += dur(1.2);
-            keys.push(Key {
-                t,
-                hands: [Some(rest[0]), Some(rest[1])],
-            });
+            (t, support) = carry_keys(&f, category, &mut keys, t, rng);
         }
-        "toss_swing" => {
-            let back = Vector3::new(
-                rng.random_range(0.0..0.15),
-                sgn * rng.random_range(0.15..0.3),
-                rng.random_range(0.45..0.7),
-            );
-            let release = Vector3::new(
-                rng.random_range(0.35..0.5),
-                sgn * rng.random_range(0.05..0.25),
-                rng.random_range(1.0..1.4),
-            );
-            let mut h = [None, None];
-            h[side] = Some(hand_at(&rest[side], back, 0.3));
-            t += dur(1.0);
-            keys.push(Key { t, hands: h });
-            t += rng.random_range(0.2..0.4);
-            keys.push(Key { t, hands: h });
-            h[side] = Some(hand_at(&rest[side], release, -0.3));
-            t += rng.random_range(0.3..0.5); // the fast swing
-            keys.push(Key { t, hands: h });
-            t += rng.random_range(0.2..0.5);
-            keys.push(Key { t, hands: h });
-            h[side] = Some(rest[side]);
-            t += dur(1.2);
-            keys.push(Key { t, hands: h });
-        }
+        "toss_swing" => t = toss_swing_keys(&f, &mut keys, t, rng),
         "weight_shift" => {
-            let mid = (soles[0].translation.vector + soles[1].translation.vector).xy() * 0.5;
-            let mut path = vec![(0.0, mid)];
-            for _ in 0..rng.random_range(1..=3) {
-                let foot = if rng.random_bool(0.5) { 0 } else { 1 };
-                let towards = soles[foot].translation.vector.xy();
-                let k = rng.random_range(0.4..0.8);
-                // slow enough to be executable (see the walking programs)
-                t += rng.random_range(1.3..2.0);
-                path.push((t, mid.lerp(&towards, k)));
-                t += rng.random_range(0.2..0.8);
-                path.push((t, mid.lerp(&towards, k)));
-            }
-            t += rng.random_range(1.3..2.0);
-            path.push((t, mid));
+            let (end, path) = weight_shift_path(&f, t, rng);
+            t = end;
             com = Some(path);
         }
-        _ => {
-            // idle: a few centimetres of sway of both hands
-            for _ in 0..rng.random_range(2..=4) {
-                t += rng.random_range(0.8..1.6);
-                let mut h = [None, None];
-                for (s, slot) in h.iter_mut().enumerate() {
-                    let d = Vector3::new(
-                        rng.random_range(-0.04..0.04),
-                        rng.random_range(-0.03..0.03),
-                        rng.random_range(-0.04..0.04),
-                    );
-                    *slot = Some(Isometry3::from_parts(
-                        Translation3::from(rest[s].translation.vector + d),
-                        rest[s].rotation,
-                    ));
-                }
-                keys.push(Key { t, hands: h });
-            }
-            t += 1.0;
-            keys.push(Key {
-                t,
-                hands: [Some(rest[0]), Some(rest[1])],
-            });
-        }
+        _ => t = idle_keys(&f, &mut keys, t, rng),
     }
     let hold_height = !support.steps.is_empty();
     Program {

@@ -9,7 +9,7 @@
 //! | `/joint_states` | json | `wbumi.JointStates` | joint names, measured q and qd, reference q, commanded q and feed-forward |
 //! | `/contacts` | json | `wbumi.Contacts` | robot-ground contact points and normal forces |
 //! | `/metrics` | json | `wbumi.FrameMetrics` | per-tick pelvis height, tilt, root-relative MPJPE |
-//! | `/balance` | json | `wbumi.Balance` | the balancing tracker's stance, CoM, DCM, planned and desired ZMP, sole loads and centres of pressure ([`crate::control::BalanceTelemetry`]; only with that tracker) |
+//! | `/balance` | json | `wbumi.Balance` | the balancing tracker's stance, CoM, DCM, planned and desired ZMP, sole loads and centres of pressure ([`crate::control::BalanceTelemetry`]; only with that tracker, registered at its first record) |
 //!
 //! The protobuf schema is a `FileDescriptorSet` built with `prost-types` for the Foxglove
 //! messages (and `google.protobuf.Timestamp`), as MCAP's protobuf profile requires.
@@ -22,8 +22,8 @@ use prost::Message;
 use prost_types::field_descriptor_proto::{Label, Type};
 use prost_types::{DescriptorProto, FieldDescriptorProto, FileDescriptorProto, FileDescriptorSet};
 
+use crate::deploy::episode::{frame_mpjpe_root_relative_cm, tilt_deg, TickRecord};
 use crate::robot::RobotModel;
-use crate::sim::episode::{frame_mpjpe_root_relative_cm, tilt_deg, TickRecord};
 
 /// Errors while recording.
 #[derive(Debug, thiserror::Error)]
@@ -283,36 +283,6 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
             "required": ["time_s", "target", "executed", "position_error_cm", "look_ahead"]
         }),
     );
-    let xy = serde_json::json!({"type": "array", "items": {"type": "number"}, "minItems": 2, "maxItems": 2});
-    let flags = serde_json::json!({"type": "array", "items": {"type": "boolean"}, "minItems": 2, "maxItems": 2});
-    let pair_of_xy =
-        serde_json::json!({"type": "array", "items": xy, "minItems": 2, "maxItems": 2});
-    let xyz = serde_json::json!({"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3});
-    let pair_of_xyz =
-        serde_json::json!({"type": "array", "items": xyz, "minItems": 2, "maxItems": 2});
-    m.insert(
-        "wbumi.Balance",
-        serde_json::json!({
-            "type": "object",
-            "description": "the balancing tracker's figures in the world frame (m): per sole [left, right]",
-            "properties": {
-                "time_s": {"type": "number"},
-                "time": {"type": "number", "description": "the tick the figures were computed at"},
-                "stance": flags, "planted": flags,
-                "com": xy, "dcm": xy, "com_ref": xy, "dcm_ref": xy,
-                "zmp_ref": xy, "zmp_desired": xy,
-                "share": num_array, "cop": pair_of_xy, "soles": pair_of_xy,
-                "sole_targets": pair_of_xyz,
-                "sole_solved": {"oneOf": [pair_of_xyz, {"type": "null"}],
-                                "description": "null when the IK failed"},
-                "pelvis_solved": {"oneOf": [pair_of_xyz, {"type": "null"}],
-                                  "description": "the IK's pelvis: [x, y, z] (m), [roll, pitch, yaw] (rad); null when the IK failed"}
-            },
-            "required": ["time_s", "time", "stance", "planted", "com", "dcm", "com_ref", "dcm_ref",
-                         "zmp_ref", "zmp_desired", "share", "cop", "soles", "sole_targets",
-                         "sole_solved", "pelvis_solved"]
-        }),
-    );
     m.insert(
         "wbumi.FrameMetrics",
         serde_json::json!({
@@ -329,8 +299,9 @@ pub fn json_schemas() -> BTreeMap<&'static str, serde_json::Value> {
     m
 }
 
-/// Channel topics written by [`McapRecorder`].
-pub const TOPICS: [&str; 8] = [
+/// Channel topics written by [`McapRecorder`] whatever the tracker; a tracker's own
+/// telemetry record adds its topic ([`crate::interface::Telemetry::topic`]: `/balance`).
+pub const TOPICS: [&str; 7] = [
     "/tf",
     "/tf_reference",
     "/tf_objects",
@@ -338,7 +309,6 @@ pub const TOPICS: [&str; 8] = [
     "/joint_states",
     "/contacts",
     "/metrics",
-    "/balance",
 ];
 
 /// Writes the ticks of an episode to an MCAP file.
@@ -418,7 +388,6 @@ impl<W: Write + Seek> McapRecorder<W> {
             ("/contacts", "wbumi.Contacts"),
             ("/metrics", "wbumi.FrameMetrics"),
             ("/ee", "wbumi.EeFrame"),
-            ("/balance", "wbumi.Balance"),
         ] {
             let data = serde_json::to_vec(&schemas[schema]).expect("schema serializes");
             let id = writer
@@ -438,6 +407,38 @@ impl<W: Write + Seek> McapRecorder<W> {
             error: None,
             rename: None,
         })
+    }
+
+    /// Registers the channel of a telemetry record's topic at its first tick; false after an
+    /// error.
+    fn telemetry_channel(&mut self, record: &dyn crate::interface::Telemetry) -> bool {
+        if self.error.is_some() {
+            return false;
+        }
+        if self.channels.contains_key(record.topic()) {
+            return true;
+        }
+        let schema = serde_json::to_vec(&record.schema()).expect("schema serializes");
+        let channel = self
+            .writer
+            .add_schema(record.schema_name(), "jsonschema", &schema)
+            .and_then(|id| {
+                self.writer
+                    .add_channel(id, record.topic(), "json", &BTreeMap::new())
+            });
+        match channel {
+            Ok(id) => {
+                self.channels.insert(record.topic(), id);
+                true
+            }
+            Err(e) => {
+                self.error = Some(LogError::Mcap {
+                    file: self.file.clone(),
+                    message: e.to_string(),
+                });
+                false
+            }
+        }
     }
 
     fn write(&mut self, topic: &'static str, time_ns: u64, data: &[u8]) {
@@ -516,12 +517,15 @@ impl<W: Write + Seek> McapRecorder<W> {
             "time_s": t, "pelvis_height_m": base.translation.vector.z, "tilt_deg": tilt, "mpjpe_root_relative_cm": mpjpe,
         });
         self.write("/metrics", ns, &serde_json::to_vec(&metrics).expect("json"));
-        if let Some(b) = tick.balance {
-            let mut v = serde_json::to_value(b).expect("telemetry serializes");
-            // the tick's time, as every channel has it (the telemetry's own is the tick it
-            // was computed at: earlier when this tick did not balance)
+        if let Some(record) = tick.telemetry {
+            let mut v = record.to_json();
+            // the tick's time, as every channel has it (the record's own is the tick it was
+            // computed at: earlier when this tick did not compute one)
             v["time_s"] = serde_json::json!(t);
-            self.write("/balance", ns, &serde_json::to_vec(&v).expect("json"));
+            let topic = record.topic();
+            if self.telemetry_channel(record) {
+                self.write(topic, ns, &serde_json::to_vec(&v).expect("json"));
+            }
         }
     }
 

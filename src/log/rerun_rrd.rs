@@ -11,8 +11,8 @@
 use std::path::Path;
 
 use super::mcap::LogError;
+use crate::deploy::episode::TickRecord;
 use crate::robot::{Geometry, RobotModel};
-use crate::sim::episode::TickRecord;
 
 /// Writes the ticks of an episode to a Rerun `.rrd` file.
 pub struct RerunRecorder {

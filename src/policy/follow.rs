@@ -21,7 +21,7 @@ use nalgebra::{Isometry3, Vector2};
 
 use super::obs::yaw_of;
 use super::{LocoPolicyTracker, OnnxPolicy, PolicyError, VelocityCommand};
-use crate::control::{JointCommand, MeasuredState, Reference, Tracker};
+use crate::interface::{JointCommand, MeasuredState, Reference, Tracker};
 use crate::robot::RobotModel;
 
 /// How the reference becomes a velocity command.

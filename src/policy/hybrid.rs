@@ -22,7 +22,7 @@ use nalgebra::Isometry3;
 
 use super::follow::LocoFollowTracker;
 use super::obs::yaw_of;
-use crate::control::{JointCommand, MeasuredState, Reference, Tracker};
+use crate::interface::{JointCommand, MeasuredState, Reference, Tracker};
 
 /// When the hybrid tracker switches and how it blends.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -254,7 +254,7 @@ impl Tracker for HybridTracker {
         self.stand.effort()
     }
 
-    fn telemetry(&self) -> Option<&crate::control::BalanceTelemetry> {
+    fn telemetry(&self) -> Option<&dyn crate::interface::Telemetry> {
         self.stand.telemetry()
     }
 

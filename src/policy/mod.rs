@@ -5,20 +5,19 @@
 //! yaw rate, and a whole-body tracking policy that plays the dance clip embedded in its file.
 //! [`onnx`] reads and checks a file and runs it on tract; [`obs`] builds the observations
 //! exactly as the package does; [`trackers`] turns them into joint commands at 50 Hz with
-//! the file's own PD gains; [`run`] plays them in rapier and measures them.
+//! the file's own PD gains; [`crate::deploy::policy_run`] plays them in rapier and
+//! [`crate::bench::policies`] compares rapier with MuJoCo.
 //!
 //! A policy reads only what a G1 measures: joint encoders, the pelvis IMU's orientation and
 //! gyro (and, for tracking, the torso orientation its forward kinematics gives).
 //!
-//! [`Tracker`]: crate::control::Tracker
+//! [`Tracker`]: crate::interface::Tracker
 
-pub mod bench;
 pub mod follow;
 pub mod hybrid;
 pub mod obs;
 pub mod onnx;
 pub mod reach;
-pub mod run;
 pub mod trackers;
 pub mod vendored;
 

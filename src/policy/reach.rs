@@ -11,7 +11,7 @@
 
 use nalgebra::{DMatrix, DVector, Isometry3, Vector3};
 
-use crate::control::{MeasuredState, Reference};
+use crate::interface::{MeasuredState, Reference};
 use crate::robot::{g1_frames, Configuration, RobotModel};
 
 /// How hard the arms reach.
@@ -65,7 +65,8 @@ impl WorldHands {
             model.link_index(g1_frames::RIGHT_HAND)?,
         ];
         let arm_dofs = hands.map(|h| {
-            crate::control::balance::chain_dofs(model, h)
+            model
+                .chain_dofs(h)
                 .into_iter()
                 .filter(|&d| {
                     let n = &model.joints[model.dof_joints[d]].name;

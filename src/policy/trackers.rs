@@ -9,7 +9,7 @@ use nalgebra::UnitQuaternion;
 
 use super::obs::{self, GaitPhase, LocoInputs, TrackInputs};
 use super::{holosoma_default_pose, JointMap, OnnxPolicy, PolicyError, ACTION_CLIP, POLICY_HZ};
-use crate::control::{JointCommand, MeasuredState, Reference, Tracker};
+use crate::interface::{JointCommand, MeasuredState, Reference, Tracker};
 use crate::robot::{Configuration, RobotModel};
 
 /// A planar velocity command in the robot's heading frame.

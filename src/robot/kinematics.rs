@@ -97,6 +97,20 @@ fn write_base_linear_columns<R, S>(
 }
 
 impl RobotModel {
+    /// The dofs on the chain from the root to `link`, root first.
+    pub fn chain_dofs(&self, link: usize) -> Vec<usize> {
+        let mut dofs = Vec::new();
+        let mut l = link;
+        while let Some(j) = self.links[l].parent_joint {
+            if let Some(d) = self.joints[j].dof {
+                dofs.push(d);
+            }
+            l = self.joints[j].parent_link;
+        }
+        dofs.reverse();
+        dofs
+    }
+
     /// World poses of all links for `cfg` (one pass, parents before children).
     pub fn forward_kinematics(&self, cfg: &Configuration) -> LinkPoses {
         let mut poses = Vec::with_capacity(self.links.len());

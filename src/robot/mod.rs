@@ -6,6 +6,7 @@ pub mod dynamics;
 pub mod kinematics;
 pub mod model;
 pub mod standing;
+mod urdf;
 
 pub use actuators::{ActuatorSpec, ActuatorTable};
 pub use dynamics::ContactWrench;

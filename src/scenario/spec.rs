@@ -365,6 +365,20 @@ impl Scenario {
 
     /// Checks every field; the first problem is returned, naming the field.
     pub fn validate(&mut self) -> Result<(), ScenarioError> {
+        self.check_timing_planner_support()?;
+        self.check_objects()?;
+        for o in &mut self.objects {
+            if let Some(s) = &mut o.slide {
+                let n = (s.axis[0].powi(2) + s.axis[1].powi(2) + s.axis[2].powi(2)).sqrt();
+                s.axis = s.axis.map(|v| v / n);
+            }
+        }
+        self.check_script()?;
+        self.check_success()
+    }
+
+    /// The name, duration, EE planner, initial noise and support schedule.
+    fn check_timing_planner_support(&self) -> Result<(), ScenarioError> {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if self.name.trim().is_empty() {
             return Err(self.invalid("name", "must not be empty"));
@@ -430,6 +444,12 @@ impl Scenario {
                 ))
             }
         }
+        Ok(())
+    }
+
+    /// The scene objects: unique names, shapes, bodies, drawers' slides.
+    fn check_objects(&self) -> Result<(), ScenarioError> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         let mut names = std::collections::HashSet::new();
         for (i, o) in self.objects.iter().enumerate() {
             let f = |k: &str| format!("objects[{i}].{k}");
@@ -515,12 +535,12 @@ impl Scenario {
                 (_, None) => {}
             }
         }
-        for o in &mut self.objects {
-            if let Some(s) = &mut o.slide {
-                let n = (s.axis[0].powi(2) + s.axis[1].powi(2) + s.axis[2].powi(2)).sqrt();
-                s.axis = s.axis.map(|v| v / n);
-            }
-        }
+        Ok(())
+    }
+
+    /// The EE script (keyframes or trajectory, the clip's rate) and the gripper events.
+    fn check_script(&self) -> Result<(), ScenarioError> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if self.ee_trajectory.is_some() && !self.keyframes.is_empty() {
             return Err(self.invalid(
                 "ee_trajectory",
@@ -586,6 +606,12 @@ impl Scenario {
             }
             closed[h] = want_closed;
         }
+        Ok(())
+    }
+
+    /// The success criteria: each names an object of the right kind, with ordered bounds.
+    fn check_success(&self) -> Result<(), ScenarioError> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         for (i, s) in self.success.iter().enumerate() {
             let (obj, ok) = match s {
                 SuccessSpec::DrawerClosed {

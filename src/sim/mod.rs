@@ -6,15 +6,16 @@
 //! motors (`ForceBased`, so gains are in N·m/rad) at the physics rate; the controller updates
 //! targets at its own rate through [`RobotSim::apply_command`].
 
-pub mod episode;
+mod build;
 pub mod scene;
 
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 
-use crate::control::{JointCommand, MeasuredState};
-use crate::robot::{ActuatorTable, Configuration, Geometry, JointKind, RobotModel};
+use crate::interface::{JointCommand, MeasuredState};
+use crate::robot::{ActuatorTable, Configuration, JointKind, RobotModel};
+use build::{insert_bodies, insert_colliders, insert_joints, merge_fixed_links, merged_inertials};
 
 /// Errors from building or stepping a simulation.
 #[derive(Debug, thiserror::Error)]
@@ -307,118 +308,12 @@ impl RobotSim {
         world.integration_parameters.num_solver_iterations = config.substeps;
         world.integration_parameters.num_internal_pgs_iterations = config.pgs_iterations;
 
-        // Which body each link belongs to.
-        let mut link_body: Vec<(usize, Isometry3<f64>)> = Vec::with_capacity(model.links.len());
-        let mut body_links: Vec<usize> = Vec::new();
-        for (i, link) in model.links.iter().enumerate() {
-            match link.parent_joint {
-                Some(j) if model.joints[j].kind == JointKind::Fixed => {
-                    let joint = &model.joints[j];
-                    let (b, off) = link_body[joint.parent_link];
-                    link_body.push((b, off * joint.origin));
-                }
-                _ => {
-                    link_body.push((body_links.len(), Isometry3::identity()));
-                    body_links.push(i);
-                }
-            }
-        }
-        // Merged mass properties per body, in the body frame.
-        let mut masses = vec![0.0f64; body_links.len()];
-        let mut first = vec![Vector3::zeros(); body_links.len()];
-        for (i, link) in model.links.iter().enumerate() {
-            let (b, off) = &link_body[i];
-            masses[*b] += link.mass;
-            first[*b] += (off * nalgebra::Point3::from(link.com)).coords * link.mass;
-        }
-        let coms: Vec<Vector3<f64>> = first
-            .iter()
-            .zip(&masses)
-            .map(|(f, &m)| if m > 0.0 { f / m } else { Vector3::zeros() })
-            .collect();
-        let mut inertias = vec![Matrix3::zeros(); body_links.len()];
-        for (i, link) in model.links.iter().enumerate() {
-            let (b, off) = &link_body[i];
-            let r = off.rotation.to_rotation_matrix();
-            let c = (off * nalgebra::Point3::from(link.com)).coords - coms[*b];
-            inertias[*b] += r.matrix() * link.inertia * r.matrix().transpose()
-                + link.mass * (Matrix3::identity() * c.dot(&c) - c * c.transpose());
-        }
-        for (b, &l) in body_links.iter().enumerate() {
-            if !(masses[b] > 0.0) {
-                return Err(model_err(
-                    format!("link \"{}\"", model.links[l].name),
-                    "a moving link (with its merged fixed children) needs a positive mass".into(),
-                ));
-            }
-        }
-
-        // Initial link poses from our own kinematics.
+        let (link_body, body_links) = merge_fixed_links(model);
+        let inertials = merged_inertials(model, &link_body, &body_links)
+            .map_err(|(l, m)| model_err(format!("link \"{}\"", model.links[l].name), m.into()))?;
         let fk = model.forward_kinematics(initial);
-        let mut bodies = Vec::with_capacity(body_links.len());
-        for (b, &l) in body_links.iter().enumerate() {
-            let it = inertias[b];
-            let mat = rapier3d::math::Matrix::from_cols_array(&[
-                it[(0, 0)] as f32,
-                it[(1, 0)] as f32,
-                it[(2, 0)] as f32,
-                it[(0, 1)] as f32,
-                it[(1, 1)] as f32,
-                it[(2, 1)] as f32,
-                it[(0, 2)] as f32,
-                it[(1, 2)] as f32,
-                it[(2, 2)] as f32,
-            ]);
-            let mprops =
-                MassProperties::with_inertia_matrix(to_vec(&coms[b]), masses[b] as f32, mat);
-            let rb = RigidBodyBuilder::dynamic()
-                .pose(to_pose(&fk.poses[l]))
-                .can_sleep(false)
-                .additional_mass_properties(mprops)
-                .build();
-            let handle = world.bodies.insert(rb);
-            bodies.push(SimBody { handle, link: l });
-        }
-        // Colliders.
-        for (i, link) in model.links.iter().enumerate() {
-            let (b, off) = link_body[i];
-            for shape in &link.collisions {
-                let builder = match &shape.geometry {
-                    Geometry::Box { half_extents: h } => {
-                        ColliderBuilder::cuboid(h.x as f32, h.y as f32, h.z as f32)
-                    }
-                    Geometry::Sphere { radius } => ColliderBuilder::ball(*radius as f32),
-                    // rapier's cylinder is along +Y; URDF's along +Z: rotated in `local` below.
-                    Geometry::Cylinder { radius, length } => {
-                        ColliderBuilder::cylinder((*length * 0.5) as f32, *radius as f32)
-                    }
-                    Geometry::Capsule { radius, length } => {
-                        ColliderBuilder::capsule_z((*length * 0.5) as f32, *radius as f32)
-                    }
-                    Geometry::Mesh { .. } => continue,
-                };
-                let mut local = off * shape.origin;
-                if matches!(shape.geometry, Geometry::Cylinder { .. }) {
-                    local *= UnitQuaternion::from_axis_angle(
-                        &Vector3::x_axis(),
-                        std::f64::consts::FRAC_PI_2,
-                    );
-                }
-                let collider = builder
-                    .position(to_pose(&local))
-                    .density(0.0)
-                    .friction(config.friction as f32)
-                    .collision_groups(InteractionGroups::new(
-                        scene::ROBOT_GROUP,
-                        Group::ALL,
-                        InteractionTestMode::And,
-                    ))
-                    .build();
-                world
-                    .colliders
-                    .insert_with_parent(collider, bodies[b].handle, &mut world.bodies);
-            }
-        }
+        let bodies = insert_bodies(&mut world, &fk, &body_links, &inertials);
+        insert_colliders(&mut world, model, &link_body, &bodies, config.friction);
         // Ground: a 200 m x 200 m slab whose top face is z = 0.
         let ground_body = world.bodies.insert(
             RigidBodyBuilder::fixed()
@@ -433,67 +328,8 @@ impl RobotSim {
             &mut world.bodies,
         );
 
-        // Multibody joints, parents before children.
-        let mut dof_handles = vec![None; model.ndof()];
-        for (b, &l) in body_links.iter().enumerate() {
-            let Some(j) = model.links[l].parent_joint else {
-                continue;
-            };
-            let joint = &model.joints[j];
-            let (parent_body, poff) = link_body[joint.parent_link];
-            let basis = GenericJoint::complete_ang_frame(to_vec(&joint.axis.into_inner()));
-            let basis = Pose::from_rotation(basis);
-            let frame1 = to_pose(&(poff * joint.origin)) * basis;
-            let frame2 = basis;
-            let limits = joint.limits;
-            let generic = match joint.kind {
-                JointKind::Revolute | JointKind::Continuous => {
-                    let mut g = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-                        .local_frame1(frame1)
-                        .local_frame2(frame2)
-                        .contacts_enabled(false)
-                        .motor_model(JointAxis::AngX, MotorModel::ForceBased)
-                        .motor_max_force(JointAxis::AngX, limits.effort as f32);
-                    if joint.kind == JointKind::Revolute {
-                        g = g.limits(JointAxis::AngX, [limits.lower as f32, limits.upper as f32]);
-                    }
-                    g.build()
-                }
-                JointKind::Prismatic => {
-                    GenericJointBuilder::new(JointAxesMask::LOCKED_PRISMATIC_AXES)
-                        .local_frame1(frame1)
-                        .local_frame2(frame2)
-                        .contacts_enabled(false)
-                        .motor_model(JointAxis::LinX, MotorModel::ForceBased)
-                        .motor_max_force(JointAxis::LinX, limits.effort as f32)
-                        .limits(JointAxis::LinX, [limits.lower as f32, limits.upper as f32])
-                        .build()
-                }
-                JointKind::Fixed => unreachable!("fixed links are merged"),
-            };
-            let handle = world
-                .multibody_joints
-                .insert(bodies[parent_body].handle, bodies[b].handle, generic, true)
-                .ok_or_else(|| {
-                    model_err(
-                        format!("joint \"{}\"", joint.name),
-                        "rapier refused the multibody joint (a loop?)".into(),
-                    )
-                })?;
-            dof_handles[joint.dof.expect("moving joint has a dof")] = Some(handle);
-        }
-        let dof_handles: Vec<MultibodyJointHandle> = dof_handles
-            .into_iter()
-            .enumerate()
-            .map(|(d, h)| {
-                h.ok_or_else(|| {
-                    model_err(
-                        format!("joint \"{}\"", model.joints[model.dof_joints[d]].name),
-                        "has no body".into(),
-                    )
-                })
-            })
-            .collect::<Result<_, _>>()?;
+        let dof_handles = insert_joints(&mut world, model, &link_body, &body_links, &bodies)
+            .map_err(|(element, message)| model_err(element, message))?;
         let effort: Vec<f64> = model
             .dof_joints
             .iter()
@@ -726,9 +562,9 @@ impl RobotSim {
     /// Normal force and centre of pressure of each foot's ground contacts, as foot force
     /// sensors measure them: filtered over the last steps with
     /// [`FOOT_SENSOR_TIME_CONSTANT_S`].
-    pub fn foot_contacts(&self) -> [crate::control::FootContact; 2] {
+    pub fn foot_contacts(&self) -> [crate::interface::FootContact; 2] {
         self.foot_sensor
-            .map(|(force, moment)| crate::control::FootContact {
+            .map(|(force, moment)| crate::interface::FootContact {
                 normal_force_n: force,
                 cop: if force > 0.0 {
                     moment / force

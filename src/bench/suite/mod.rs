@@ -25,7 +25,7 @@ mod summary;
 
 pub use paired::{paired_compare, read_rollouts_csv, PairedDelta, RolloutRow};
 pub use report::{report_markdown, scenario_plot_svg, PAPER_SHELF_TABLE};
-pub use spec::{rollout_seed, suite_dir, Latency, SuiteError, SuiteSpec, Tolerance};
+pub use spec::{rollout_seed, suite_dir, Latency, SuiteError, SuiteSpec, Tolerance, VariantSpec};
 pub use summary::{
     compare, read_summary, rollouts_csv, summarize_cell, CellSummary, Delta, SuiteSummary,
     SwitchSummary, FALL_AFTER_SWITCH_S, METRICS,
@@ -100,15 +100,7 @@ pub fn run_suite(
     let variants: Vec<Variant> = spec
         .variants
         .iter()
-        .map(|v| {
-            let mut v = Variant::named(v).expect("validated");
-            if spec.latency == Latency::Measured
-                && v.latency_s == Some(crate::deploy::PAPER_GENERATOR_LATENCY_S)
-            {
-                v.latency_s = None;
-            }
-            v
-        })
+        .map(|v| spec.variant(v).expect("validated"))
         .collect();
     let sim = SimConfig::preset(&spec.physics).expect("validated");
     let mut jobs = Vec::new();
@@ -136,16 +128,7 @@ pub fn run_suite(
         .any(|s| s.loaded_motion.is_some())
         .then(|| crate::fid::MotionEncoder::load(&crate::fid::default_encoder_dir()).ok())
         .flatten();
-    let reference_features: Vec<Option<Vec<f64>>> = scenarios
-        .iter()
-        .map(|s| {
-            let (e, m) = (encoder.as_ref()?, s.loaded_motion.as_deref()?);
-            let m = m.resample(crate::generator::FPS).ok()?;
-            let n = ((s.duration_s * m.fps) as usize + 1).min(m.len());
-            let frames: Vec<_> = (0..n).map(|k| m.frame(k)).collect();
-            e.clip_embedding(&frames).ok()
-        })
-        .collect();
+    let reference_features = recorded_features(&scenarios, encoder.as_ref());
     // before the rollouts: the files as they were read, not as they are after an hour
     let provenance = suite_provenance(spec, &scenarios, &variants, &sim);
     let clock = Instant::now();
@@ -202,23 +185,7 @@ pub fn run_suite(
             }
         }
     }
-    let mut generator_ms_per_call = BTreeMap::new();
-    let mut generator_ms_p95 = BTreeMap::new();
-    for v in &variants {
-        let mut calls: Vec<f64> = rollouts
-            .iter()
-            .filter(|r| r.variant == v.name)
-            .flat_map(|r| r.generator_call_wall_s.iter().copied())
-            .collect();
-        if calls.is_empty() {
-            continue;
-        }
-        calls.sort_by(f64::total_cmp);
-        let mean = calls.iter().sum::<f64>() / calls.len() as f64;
-        let p95 = calls[((calls.len() - 1) as f64 * 0.95).round() as usize];
-        generator_ms_per_call.insert(v.name.clone(), 1e3 * mean);
-        generator_ms_p95.insert(v.name.clone(), 1e3 * p95);
-    }
+    let (generator_ms_per_call, generator_ms_p95) = generator_call_ms(&variants, &rollouts);
     let sim_s: f64 = rollouts.iter().map(|r| r.sim_seconds).sum();
     let timing = SuiteTiming {
         threads: pool.current_num_threads(),
@@ -239,6 +206,48 @@ pub fn run_suite(
         rollouts,
         timing,
     })
+}
+
+/// Each scenario's recorded motion as an FID feature (none without a clip or an encoder).
+fn recorded_features(
+    scenarios: &[Scenario],
+    encoder: Option<&crate::fid::MotionEncoder>,
+) -> Vec<Option<Vec<f64>>> {
+    scenarios
+        .iter()
+        .map(|s| {
+            let (e, m) = (encoder?, s.loaded_motion.as_deref()?);
+            let m = m.resample(crate::generator::FPS).ok()?;
+            let n = ((s.duration_s * m.fps) as usize + 1).min(m.len());
+            let frames: Vec<_> = (0..n).map(|k| m.frame(k)).collect();
+            e.clip_embedding(&frames).ok()
+        })
+        .collect()
+}
+
+/// The generator calls' wall time per variant (ms): mean and 95th percentile.
+fn generator_call_ms(
+    variants: &[Variant],
+    rollouts: &[RolloutResult],
+) -> (BTreeMap<String, f64>, BTreeMap<String, f64>) {
+    let mut mean_ms = BTreeMap::new();
+    let mut p95_ms = BTreeMap::new();
+    for v in variants {
+        let mut calls: Vec<f64> = rollouts
+            .iter()
+            .filter(|r| r.variant == v.name)
+            .flat_map(|r| r.generator_call_wall_s.iter().copied())
+            .collect();
+        if calls.is_empty() {
+            continue;
+        }
+        calls.sort_by(f64::total_cmp);
+        let mean = calls.iter().sum::<f64>() / calls.len() as f64;
+        let p95 = calls[((calls.len() - 1) as f64 * 0.95).round() as usize];
+        mean_ms.insert(v.name.clone(), 1e3 * mean);
+        p95_ms.insert(v.name.clone(), 1e3 * p95);
+    }
+    (mean_ms, p95_ms)
 }
 
 /// The CPU's model name (Linux `/proc/cpuinfo`), for timing figures.
@@ -277,11 +286,16 @@ pub fn suite_provenance(
             p.add_file(&dir.join(e));
         }
     }
-    if variants
+    let mut checkpoints: Vec<PathBuf> = variants
         .iter()
-        .any(|v| matches!(v.source, ReferenceSource::Wbumi { .. }))
-    {
-        p.add_dir(&crate::generator::wbumi::default_checkpoint_dir());
+        .filter(|v| matches!(v.source, ReferenceSource::Wbumi { .. }))
+        .map(Variant::checkpoint_dir)
+        .collect();
+    checkpoints.dedup();
+    for dir in &checkpoints {
+        p.add_dir(dir);
+    }
+    if !checkpoints.is_empty() {
         p.add_parameters(
             "generator.ode_steps",
             &crate::generator::wbumi::infer::ODE_STEPS,
@@ -302,7 +316,7 @@ pub fn suite_provenance(
     for &t in &spec.trackers {
         p.add_parameters(
             &format!("trackers.{}", t.name()),
-            &crate::control::tracker_parameters(t, &gains),
+            &crate::trackers::tracker_parameters(t, &gains),
         );
     }
     p

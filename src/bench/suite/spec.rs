@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::control::TrackerKind;
 use crate::deploy::Variant;
 use crate::sim::SimConfig;
+use crate::trackers::TrackerKind;
 
 /// Errors of the suite.
 #[derive(Debug, thiserror::Error)]
@@ -43,8 +43,12 @@ pub struct SuiteSpec {
     pub name: String,
     /// Scenario names or files.
     pub scenarios: Vec<String>,
-    /// Variant names.
+    /// Variant names: built-in ones ([`Variant::AVAILABLE`]) or declared in `[[variant]]`.
     pub variants: Vec<String>,
+    /// Variants declared by the file (`[[variant]]` tables): a built-in variant with fields
+    /// changed, e.g. another generator checkpoint.
+    #[serde(default, rename = "variant", skip_serializing_if = "Vec::is_empty")]
+    pub declared_variants: Vec<VariantSpec>,
     /// Rollouts per scenario, variant and tracker.
     pub rollouts: usize,
     /// Suite seed.
@@ -73,6 +77,105 @@ pub struct SuiteSpec {
     /// default, deterministic), or each call's measured wall time on this machine.
     #[serde(default, skip_serializing_if = "Latency::is_paper")]
     pub latency: Latency,
+}
+
+/// A variant declared in a suite file: the built-in variant `base` with the fields given
+/// changed.
+///
+/// ```toml
+/// [[variant]]
+/// name = "wbumi-long"
+/// base = "wbumi"
+/// checkpoint = "models/generator/long"   # relative to the working directory
+/// ```
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct VariantSpec {
+    /// Its name in `variants` and the reports (not a built-in name).
+    pub name: String,
+    /// The built-in variant it starts from.
+    pub base: String,
+    /// Column label (default: the name).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label: Option<String>,
+    /// Generator checkpoint folder (learned bases only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<PathBuf>,
+    /// Measured-state feedback into the generator history.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feedback: Option<bool>,
+    /// Whether the generator sees the EE look-ahead (learned bases only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub look_ahead: Option<bool>,
+    /// Simulated generator latency (s), in [0, 1].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_s: Option<f64>,
+    /// Frames over which a new generation is blended in, 1 to 32.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blend_frames: Option<usize>,
+}
+
+impl VariantSpec {
+    /// The variant it declares; the error is (field, what is wrong).
+    fn resolve(&self) -> Result<Variant, (&'static str, String)> {
+        use crate::deploy::ReferenceSource;
+        if self.name.trim().is_empty() {
+            return Err(("name", "must not be empty".into()));
+        }
+        if Variant::AVAILABLE.contains(&self.name.as_str()) {
+            return Err((
+                "name",
+                format!(
+                    "\"{}\" is a built-in variant; declare a new name",
+                    self.name
+                ),
+            ));
+        }
+        let mut v = Variant::named(&self.base).map_err(|e| ("base", e.to_string()))?;
+        v.name = self.name.clone();
+        v.label = self.label.clone().unwrap_or_else(|| self.name.clone());
+        let learned = matches!(v.source, ReferenceSource::Wbumi { .. });
+        if let Some(dir) = &self.checkpoint {
+            if !learned {
+                return Err((
+                    "checkpoint",
+                    format!("\"{}\" runs no learned generator", self.base),
+                ));
+            }
+            if !dir.join("config.json").is_file() {
+                return Err((
+                    "checkpoint",
+                    format!(
+                        "{} holds no generator checkpoint (config.json)",
+                        dir.display()
+                    ),
+                ));
+            }
+            v.checkpoint = Some(dir.clone());
+        }
+        if let Some(look_ahead) = self.look_ahead {
+            match &mut v.source {
+                ReferenceSource::Wbumi { look_ahead: l } => *l = look_ahead,
+                _ => return Err(("look_ahead", format!("\"{}\" has no look-ahead", self.base))),
+            }
+        }
+        if let Some(feedback) = self.feedback {
+            v.feedback = feedback;
+        }
+        if let Some(latency) = self.latency_s {
+            if !(0.0..=1.0).contains(&latency) {
+                return Err(("latency_s", format!("must be in [0, 1] s, got {latency}")));
+            }
+            v.latency_s = Some(latency);
+        }
+        if let Some(blend) = self.blend_frames {
+            if !(1..=crate::generator::PRIMITIVE).contains(&blend) {
+                return Err(("blend_frames", format!("must be in 1..=32, got {blend}")));
+            }
+            v.blend_frames = blend;
+        }
+        Ok(v)
+    }
 }
 
 /// `trackers`, refused when the file writes it empty (absent is fine: see `tracker`).
@@ -206,8 +309,19 @@ impl SuiteSpec {
         if self.scenarios.is_empty() {
             return Err(bad("scenarios", "must name at least one scenario".into()));
         }
+        for (i, d) in self.declared_variants.iter().enumerate() {
+            if self.declared_variants[..i].iter().any(|o| o.name == d.name) {
+                return Err(bad(
+                    &format!("variant[{i}].name"),
+                    format!("\"{}\" declared twice", d.name),
+                ));
+            }
+            d.resolve()
+                .map_err(|(field, message)| bad(&format!("variant[{i}].{field}"), message))?;
+        }
         for (i, v) in self.variants.iter().enumerate() {
-            Variant::named(v).map_err(|e| bad(&format!("variants[{i}]"), e.to_string()))?;
+            self.variant(v)
+                .map_err(|e| bad(&format!("variants[{i}]"), e))?;
         }
         if self.trackers.is_empty() {
             return Err(bad("trackers", "must name at least one tracker".into()));
@@ -234,6 +348,34 @@ impl SuiteSpec {
         }
         self.check_balance_gains()
             .map_err(|(field, message)| bad(&field, message))
+    }
+
+    /// The variant `name` as this suite runs it: declared in the file or built in, its
+    /// latency each call's wall time under `latency = "measured"`.
+    pub fn variant(&self, name: &str) -> Result<Variant, String> {
+        let mut v = match self.declared_variants.iter().find(|d| d.name == name) {
+            Some(d) => d
+                .resolve()
+                .map_err(|(field, message)| format!("{field}: {message}"))?,
+            None => Variant::named(name).map_err(|e| {
+                let declared: Vec<&str> = self
+                    .declared_variants
+                    .iter()
+                    .map(|d| d.name.as_str())
+                    .collect();
+                if declared.is_empty() {
+                    e.to_string()
+                } else {
+                    format!("{e}; declared: {}", declared.join(", "))
+                }
+            })?,
+        };
+        if self.latency == Latency::Measured
+            && v.latency_s == Some(crate::deploy::PAPER_GENERATOR_LATENCY_S)
+        {
+            v.latency_s = None;
+        }
+        Ok(v)
     }
 
     /// Whether the suite's balance gains fit its tracker and are valid

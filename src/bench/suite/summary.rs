@@ -8,9 +8,9 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::{SuiteError, SuiteSpec, Tolerance};
-use crate::control::TrackerKind;
 use crate::deploy::{RolloutResult, Variant};
 use crate::metrics::aggregate::{SuccessRate, Summary};
+use crate::trackers::TrackerKind;
 
 /// The metrics of the report, in table order: (key, row label).
 pub const METRICS: [(&str, &str); 7] = [
@@ -364,6 +364,7 @@ mod tests {
             name: "t".into(),
             scenarios: vec!["s".into()],
             variants: variants.iter().map(|v| v.to_string()).collect(),
+            declared_variants: Vec::new(),
             rollouts,
             seed: 0,
             physics: "fast".into(),

@@ -4,11 +4,12 @@
 #[allow(unused_imports)]
 use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
-use super::gains::BalanceGains;
-#[allow(unused_imports)]
-use super::gains::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
+use crate::control::gains::BalanceGains;
 use crate::control::pd::SoleLoad;
 use crate::control::preview::support_zmp;
+pub(super) use crate::control::sole::sole_corners;
+#[allow(unused_imports)]
+use crate::control::sole::{SOLE_HALF_LENGTH_M, SOLE_HALF_WIDTH_M};
 
 /// The desired ZMP of one sample of the CoM plan: the reference CoM's ground projection
 /// `com` kept inside the support of the stance soles, [`BalanceGains::plan_margin_m`] inside
@@ -87,15 +88,6 @@ pub fn distribute_zmp(
         }
         _ => Vec::new(),
     }
-}
-
-/// The corners of a sole's contact rectangle ([`SOLE_HALF_LENGTH_M`] x
-/// [`SOLE_HALF_WIDTH_M`], each half shrunk by `margin`), in the frame of `sole`'s parent.
-pub(crate) fn sole_corners(sole: &Isometry3<f64>, margin: f64) -> [nalgebra::Point3<f64>; 4] {
-    let hx = (SOLE_HALF_LENGTH_M - margin).max(0.0);
-    let hy = (SOLE_HALF_WIDTH_M - margin).max(0.0);
-    [(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)]
-        .map(|(x, y)| sole.transform_point(&nalgebra::Point3::new(x, y, 0.0)))
 }
 
 /// The height (m) of the lowest of a sole's contact-rectangle corners.

@@ -3,9 +3,9 @@
 #[allow(unused_imports)]
 use nalgebra::{Isometry3, UnitQuaternion, Vector2, Vector3};
 
-use super::gains::BalanceGains;
 #[allow(unused_imports)]
 use super::soles::*;
+use crate::control::gains::BalanceGains;
 
 /// Which reference soles are in stance: a sole comes into stance when it is below
 /// [`BalanceGains::contact_height_m`] and slower than [`BalanceGains::contact_speed_m_s`],

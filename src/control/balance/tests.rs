@@ -1,7 +1,9 @@
 //! Tests of the balancing tracker.
 
+use super::soles::plan_zmp;
 use super::*;
 use crate::robot::{load_g1, standing::standing_configuration};
+use nalgebra::UnitQuaternion;
 
 #[test]
 fn perfect_tracking_commands_the_reference() {
@@ -96,7 +98,7 @@ fn at_rest(k: usize, config: Configuration, forces: [f64; 2]) -> MeasuredState {
         config,
         base_lin_vel: Vector3::zeros(),
         base_ang_vel: Vector3::zeros(),
-        feet: forces.map(|f| crate::control::FootContact {
+        feet: forces.map(|f| crate::interface::FootContact {
             normal_force_n: f,
             cop: Vector3::zeros(),
         }),
@@ -115,7 +117,7 @@ fn a_sole_that_skims_the_ground_is_not_planted_until_it_presses_on_it() {
         qd: vec![0.0; model.ndof()],
     };
     let measured = |k: usize, forces: [f64; 2]| at_rest(k, cfg.clone(), forces);
-    let planted = |tr: &BalanceTracker| tr.telemetry().map(|t| t.planted);
+    let planted = |tr: &BalanceTracker| tr.balance_telemetry().map(|t| t.planted);
     let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();
     tr.command(&r, &measured(0, [320.0, 0.0]));
     assert_eq!(planted(&tr), Some([true, false]));
@@ -230,7 +232,7 @@ fn the_telemetry_shows_where_each_sole_was_sent_and_where_the_ik_put_it() {
         }
         prev = Some(c.q);
     }
-    let t = tr.telemetry().unwrap();
+    let t = tr.balance_telemetry().unwrap();
     assert_eq!(t.planted, [true, false]);
     let dist = |a: [f64; 3], b: &Vector3<f64>| (Vector3::from(a) - b).norm();
     assert!(
@@ -438,7 +440,7 @@ fn a_wobble_of_the_standing_foot_is_balanced_not_played_with_plain_pd() {
     }
     let wobble = reference(0.006);
     let c = tr.command(&wobble, &at_rest(3, stand.clone(), [320.0, 0.0]));
-    let t = tr.telemetry().unwrap();
+    let t = tr.balance_telemetry().unwrap();
     assert!(
         (t.time - 0.06).abs() < 1e-9,
         "telemetry of tick {}",
@@ -455,7 +457,7 @@ fn a_wobble_of_the_standing_foot_is_balanced_not_played_with_plain_pd() {
     };
     let c = tr.command(&flying, &at_rest(4, stand.clone(), [320.0, 0.0]));
     assert_eq!(c.q, flying.config.q);
-    assert!((tr.telemetry().unwrap().time - 0.06).abs() < 1e-9);
+    assert!((tr.balance_telemetry().unwrap().time - 0.06).abs() < 1e-9);
 }
 
 #[test]
@@ -477,7 +479,8 @@ fn a_loaded_sole_is_let_go_smoothly_and_an_unloaded_one_at_once() {
         qd: vec![0.0; model.ndof()],
     };
     let anchor_yaw = |tr: &BalanceTracker| tr.anchor.rotation.euler_angles().2;
-    let right_target = |tr: &BalanceTracker| Vector3::from(tr.telemetry().unwrap().sole_targets[1]);
+    let right_target =
+        |tr: &BalanceTracker| Vector3::from(tr.balance_telemetry().unwrap().sole_targets[1]);
     // (anchor yaw, right sole target) before the lift, at the lift tick, a second later
     let run = |gains: BalanceGains| {
         let mut tr = BalanceTracker::new(&model, &table, 0.02).unwrap();

@@ -6,8 +6,8 @@
 pub mod data;
 pub mod fk;
 pub mod infer;
+mod loss;
 pub mod model;
-pub mod offline;
 pub mod repr;
 pub mod sampler;
 pub mod train;

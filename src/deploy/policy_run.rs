@@ -7,14 +7,15 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Vector3};
 
-use super::obs::yaw_of;
-use super::{
+use crate::deploy::episode::{ground_height_offset, TickRecord};
+use crate::deploy::fall::{fall_of, has_fallen};
+use crate::interface::{MeasuredState, Reference, Tracker};
+use crate::policy::obs::yaw_of;
+use crate::policy::{
     holosoma_default_pose, LocoPolicyTracker, PolicyError, TrackPolicyTracker, VelocityCommand,
     POLICY_HZ,
 };
-use crate::control::{MeasuredState, Reference, Tracker};
 use crate::robot::{ActuatorTable, Configuration, RobotModel};
-use crate::sim::episode::{ground_height_offset, has_fallen, TickRecord};
 use crate::sim::{RobotSim, SimConfig, SimError};
 
 /// Errors of a policy run.
@@ -299,8 +300,7 @@ pub fn walk_start(model: &RobotModel) -> Configuration {
 }
 
 fn fallen(base: &Isometry3<f64>) -> bool {
-    // the plain criterion: an upright reference above every threshold
-    has_fallen(base, &Isometry3::translation(0.0, 0.0, 10.0))
+    fall_of(base, None).is_some()
 }
 
 /// Cost counters of a run.
@@ -350,7 +350,7 @@ fn tick(
         reference,
         command: &cmd,
         contacts: sim.ground_contacts(),
-        balance: None,
+        telemetry: None,
     });
     sim.apply_command(&cmd);
     let t = Instant::now();
@@ -526,7 +526,7 @@ pub fn track(
             .map(|(a, b)| (a - b).abs())
             .sum::<f64>()
             / q.len() as f64;
-        mpjpe += crate::sim::episode::frame_mpjpe_root_relative_cm(
+        mpjpe += crate::deploy::episode::frame_mpjpe_root_relative_cm(
             model,
             &measured.config,
             &reference.config,

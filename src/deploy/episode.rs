@@ -5,32 +5,13 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Vector3};
 
-use super::{RobotSim, SimConfig, SimError};
 use crate::control::feasibility::{reference_demand, DemandOptions, ReferenceDemand};
-use crate::control::MeasuredState;
-use crate::control::{pd_law_torque, Tracker};
+use crate::interface::{pd_law_torque, MeasuredState, Tracker};
 use crate::motion::{Motion, Reference};
 use crate::robot::{ActuatorTable, Configuration, RobotModel};
+use crate::sim::{RobotSim, SimConfig, SimError};
 
-/// The fall criterion of every wbumi report: pelvis below this height (m) ...
-pub const FALL_PELVIS_HEIGHT_M: f64 = 0.5;
-/// ... or base tilt above this angle (deg).
-pub const FALL_TILT_DEG: f64 = 45.0;
-/// For references that themselves go lower (a pick from the floor), the height threshold
-/// becomes the reference pelvis height minus this margin (m), and the tilt is measured from
-/// the reference pelvis orientation. For an upright reference this is the plain criterion.
-pub const FALL_MARGIN_BELOW_REFERENCE_M: f64 = 0.2;
-
-/// Whether a measured base counts as fallen against the reference base (see the constants).
-pub fn has_fallen(base: &Isometry3<f64>, reference: &Isometry3<f64>) -> bool {
-    let z = base.translation.vector.z;
-    let z_limit =
-        FALL_PELVIS_HEIGHT_M.min(reference.translation.vector.z - FALL_MARGIN_BELOW_REFERENCE_M);
-    let a = base.rotation * Vector3::z();
-    let b = reference.rotation * Vector3::z();
-    let rel_tilt = a.dot(&b).clamp(-1.0, 1.0).acos().to_degrees();
-    z < z_limit || rel_tilt > FALL_TILT_DEG
-}
+pub use super::fall::{has_fallen, tilt_deg, FALL_PELVIS_HEIGHT_M};
 
 /// Settings of an episode.
 #[derive(Debug, Clone)]
@@ -43,7 +24,7 @@ pub struct EpisodeOptions {
     pub stop_at_fall: bool,
     /// Root assist: a virtual spring-damper pulling the pelvis to the reference root, an
     /// external wrench no real robot has. Off by default; reported when on.
-    pub root_assist: Option<super::RootAssistGains>,
+    pub root_assist: Option<crate::sim::RootAssistGains>,
 }
 
 impl Default for EpisodeOptions {
@@ -144,12 +125,6 @@ pub fn frame_mpjpe_root_relative_cm(
         .unwrap_or(f64::NAN)
 }
 
-/// The angle (deg) between the pelvis z axis and the world z axis.
-pub fn tilt_deg(base: &Isometry3<f64>) -> f64 {
-    let z = base.rotation * Vector3::z();
-    z.z.clamp(-1.0, 1.0).acos().to_degrees()
-}
-
 /// What an episode observer sees at each control tick (after the tick's physics steps the
 /// state is measured anew on the next tick).
 pub struct TickRecord<'a> {
@@ -158,11 +133,95 @@ pub struct TickRecord<'a> {
     /// The reference for the tick.
     pub reference: &'a Reference,
     /// The command sent.
-    pub command: &'a crate::control::JointCommand,
+    pub command: &'a crate::interface::JointCommand,
     /// Robot-ground contacts of the last physics step.
-    pub contacts: Vec<super::ContactPoint>,
-    /// What the tracker's stabilizer computed for this tick ([`Tracker::telemetry`]).
-    pub balance: Option<&'a crate::control::BalanceTelemetry>,
+    pub contacts: Vec<crate::sim::ContactPoint>,
+    /// The tracker's own record of this tick ([`Tracker::telemetry`]).
+    pub telemetry: Option<&'a dyn crate::interface::Telemetry>,
+}
+
+/// The physics steps per control tick; an error unless the physics step divides the
+/// control period.
+fn steps_per_tick(control_hz: f64, dt: f64) -> Result<usize, SimError> {
+    let ratio = 1.0 / (control_hz * dt);
+    let steps_per_tick = ratio.round() as usize;
+    if steps_per_tick == 0 || (ratio - steps_per_tick as f64).abs() > 1e-6 {
+        return Err(SimError::Config {
+            field: "dt",
+            message: format!(
+                "the physics step {dt} s must divide the control period 1/{control_hz} s"
+            ),
+        });
+    }
+    Ok(steps_per_tick)
+}
+
+impl EpisodeSummary {
+    /// The summary of an episode not yet run, its pelvis at `start_z`.
+    fn starting(
+        sim_config: &SimConfig,
+        tracker: &str,
+        start_z: f64,
+        opts: &EpisodeOptions,
+    ) -> Self {
+        Self {
+            sim: sim_config.name.clone(),
+            dt: sim_config.dt,
+            substeps: sim_config.substeps,
+            tracker: tracker.to_string(),
+            seconds: 0.0,
+            steps: 0,
+            pelvis_height_start_m: start_z,
+            pelvis_height_min_m: start_z,
+            pelvis_height_max_m: start_z,
+            pelvis_max_deviation_m: 0.0,
+            horizontal_drift_m: 0.0,
+            max_tilt_deg: 0.0,
+            joint_rms_rad: 0.0,
+            mpjpe_root_relative_cm: 0.0,
+            fell: false,
+            fall_time_s: None,
+            mean_torque_ratio: 0.0,
+            max_torque_ratio: 0.0,
+            root_assist: opts.root_assist.is_some(),
+            root_assist_mean_force_n: 0.0,
+            root_assist_max_force_n: 0.0,
+            error: None,
+            wall_s: 0.0,
+            tracker_us_per_tick: 0.0,
+            real_time_factor: 0.0,
+        }
+    }
+}
+
+/// Running sums of an episode, turned into its means at the end.
+#[derive(Default)]
+struct Totals {
+    assist_sum: f64,
+    tracker_s: f64,
+    tracker_ticks: usize,
+    mpjpe_sum: f64,
+    mpjpe_n: usize,
+    sq_err: f64,
+    n_err: usize,
+    torque_sum: f64,
+}
+
+impl Totals {
+    /// Writes the means into `s` (its wall time and duration already set).
+    fn finish(&self, s: &mut EpisodeSummary) {
+        let mean = |sum: f64, n: usize| if n > 0 { sum / n as f64 } else { 0.0 };
+        s.real_time_factor = if s.wall_s > 0.0 {
+            s.seconds / s.wall_s
+        } else {
+            0.0
+        };
+        s.root_assist_mean_force_n = mean(self.assist_sum, self.tracker_ticks);
+        s.tracker_us_per_tick = mean(1e6 * self.tracker_s, self.tracker_ticks);
+        s.mpjpe_root_relative_cm = mean(self.mpjpe_sum, self.mpjpe_n);
+        s.joint_rms_rad = mean(self.sq_err, self.n_err).sqrt();
+        s.mean_torque_ratio = mean(self.torque_sum, self.n_err);
+    }
 }
 
 /// Runs a tracker against `reference(t)` from `initial`. A physics blow-up ends the episode
@@ -203,55 +262,12 @@ pub fn run_episode_observed(
     opts: &EpisodeOptions,
     observer: &mut dyn FnMut(TickRecord<'_>),
 ) -> Result<EpisodeSummary, SimError> {
-    let ratio = 1.0 / (opts.control_hz * sim_config.dt);
-    let steps_per_tick = ratio.round() as usize;
-    if steps_per_tick == 0 || (ratio - steps_per_tick as f64).abs() > 1e-6 {
-        return Err(SimError::Config {
-            field: "dt",
-            message: format!(
-                "the physics step {} s must divide the control period 1/{} s",
-                sim_config.dt, opts.control_hz
-            ),
-        });
-    }
+    let steps_per_tick = steps_per_tick(opts.control_hz, sim_config.dt)?;
     let mut sim = RobotSim::new(model, table, sim_config, initial)?;
     let start = sim.measure().config.base.translation.vector;
     let ticks = (opts.seconds * opts.control_hz).round() as usize;
-    let mut s = EpisodeSummary {
-        sim: sim_config.name.clone(),
-        dt: sim_config.dt,
-        substeps: sim_config.substeps,
-        tracker: tracker.name().to_string(),
-        seconds: 0.0,
-        steps: 0,
-        pelvis_height_start_m: start.z,
-        pelvis_height_min_m: start.z,
-        pelvis_height_max_m: start.z,
-        pelvis_max_deviation_m: 0.0,
-        horizontal_drift_m: 0.0,
-        max_tilt_deg: 0.0,
-        joint_rms_rad: 0.0,
-        mpjpe_root_relative_cm: 0.0,
-        fell: false,
-        fall_time_s: None,
-        mean_torque_ratio: 0.0,
-        max_torque_ratio: 0.0,
-        root_assist: opts.root_assist.is_some(),
-        root_assist_mean_force_n: 0.0,
-        root_assist_max_force_n: 0.0,
-        error: None,
-        wall_s: 0.0,
-        tracker_us_per_tick: 0.0,
-        real_time_factor: 0.0,
-    };
-    let mut assist_sum = 0.0;
-    let mut tracker_s = 0.0;
-    let mut tracker_ticks = 0usize;
-    let mut mpjpe_sum = 0.0;
-    let mut mpjpe_n = 0usize;
-    let mut sq_err = 0.0;
-    let mut n_err = 0usize;
-    let mut torque_sum = 0.0;
+    let mut s = EpisodeSummary::starting(sim_config, tracker.name(), start.z, opts);
+    let mut totals = Totals::default();
     let effort = tracker.effort().to_vec();
     let clock = Instant::now();
     'ticks: for tick in 0..ticks {
@@ -259,20 +275,20 @@ pub fn run_episode_observed(
         let measured = sim.measure();
         let r = reference(t);
         for (q, qr) in measured.config.q.iter().zip(&r.config.q) {
-            sq_err += (q - qr).powi(2);
-            n_err += 1;
+            totals.sq_err += (q - qr).powi(2);
+            totals.n_err += 1;
         }
-        mpjpe_sum += frame_mpjpe_root_relative_cm(model, &measured.config, &r.config);
-        mpjpe_n += 1;
+        totals.mpjpe_sum += frame_mpjpe_root_relative_cm(model, &measured.config, &r.config);
+        totals.mpjpe_n += 1;
         let t_cmd = Instant::now();
         tracker.look_ahead(t, reference);
         let cmd = tracker.command(&r, &measured);
-        tracker_s += t_cmd.elapsed().as_secs_f64();
-        tracker_ticks += 1;
+        totals.tracker_s += t_cmd.elapsed().as_secs_f64();
+        totals.tracker_ticks += 1;
         for (d, tau) in pd_law_torque(&cmd, &measured, &effort).iter().enumerate() {
             if effort[d] > 0.0 {
                 let ratio = tau.abs() / effort[d];
-                torque_sum += ratio;
+                totals.torque_sum += ratio;
                 s.max_torque_ratio = s.max_torque_ratio.max(ratio);
             }
         }
@@ -281,7 +297,7 @@ pub fn run_episode_observed(
             reference: &r,
             command: &cmd,
             contacts: sim.ground_contacts(),
-            balance: tracker.telemetry(),
+            telemetry: tracker.telemetry(),
         });
         sim.apply_command(&cmd);
         for _ in 0..steps_per_tick {
@@ -289,7 +305,7 @@ pub fn run_episode_observed(
             // damping would be an explicit 20 ms integration and go unstable)
             if let Some(g) = &opts.root_assist {
                 let (f, _) = sim.set_root_assist(&r.config.base, g);
-                assist_sum += f.norm() / steps_per_tick as f64;
+                totals.assist_sum += f.norm() / steps_per_tick as f64;
                 s.root_assist_max_force_n = s.root_assist_max_force_n.max(f.norm());
             }
             if let Err(e) = sim.step() {
@@ -325,36 +341,7 @@ pub fn run_episode_observed(
     s.wall_s = clock.elapsed().as_secs_f64();
     s.seconds = sim.time();
     s.steps = (s.seconds / sim_config.dt).round() as u64;
-    s.real_time_factor = if s.wall_s > 0.0 {
-        s.seconds / s.wall_s
-    } else {
-        0.0
-    };
-    s.root_assist_mean_force_n = if tracker_ticks > 0 {
-        assist_sum / tracker_ticks as f64
-    } else {
-        0.0
-    };
-    s.tracker_us_per_tick = if tracker_ticks > 0 {
-        1e6 * tracker_s / tracker_ticks as f64
-    } else {
-        0.0
-    };
-    s.mpjpe_root_relative_cm = if mpjpe_n > 0 {
-        mpjpe_sum / mpjpe_n as f64
-    } else {
-        0.0
-    };
-    s.joint_rms_rad = if n_err > 0 {
-        (sq_err / n_err as f64).sqrt()
-    } else {
-        0.0
-    };
-    s.mean_torque_ratio = if n_err > 0 {
-        torque_sum / n_err as f64
-    } else {
-        0.0
-    };
+    totals.finish(&mut s);
     Ok(s)
 }
 
@@ -400,7 +387,7 @@ pub const START_STANCE_HEIGHT_M: f64 = 0.05;
 /// onto them from the first tick even played at a quarter speed. `cfg` unchanged when no
 /// sole stands or the IK fails.
 pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration {
-    use crate::generator::ik::{legs_serve_tasks, IkSolver, IkTargets, IkWeights, SoleTarget};
+    use crate::ik::{legs_serve_tasks, IkSolver, IkTargets, IkWeights, SoleTarget};
     use crate::robot::g1_frames;
     let fk = model.forward_kinematics(cfg);
     let soles = [g1_frames::LEFT_SOLE, g1_frames::RIGHT_SOLE].map(|n| model.link_index(n));
@@ -410,7 +397,7 @@ pub fn standable_start(model: &RobotModel, cfg: &Configuration) -> Configuration
     let targets = [left, right].map(|l| {
         let p = fk.poses[l];
         if p.translation.vector.z < START_STANCE_HEIGHT_M {
-            SoleTarget::Stance(crate::control::balance::planar(&p))
+            SoleTarget::Stance(crate::ik::planar(&p))
         } else {
             SoleTarget::Swing(p)
         }
@@ -558,7 +545,7 @@ mod tests {
             assert!(moved < 0.03, "sole {s} moved {moved} m in the plane");
         }
         // the upper body, the pelvis orientation and the CoM are kept
-        let legs = crate::generator::ik::legs_serve_tasks(&model, 0.0);
+        let legs = crate::ik::legs_serve_tasks(&model, 0.0);
         for k in (0..model.ndof()).filter(|&k| legs[k] == 0.0) {
             assert!((start.q[k] - cfg.q[k]).abs() < 1e-3, "dof {k} moved");
         }

@@ -107,6 +107,16 @@ pub fn legs_serve_tasks(model: &RobotModel, upper_body: f64) -> Vec<f64> {
         .collect()
 }
 
+/// The planar part (x, y translation, yaw) of a pose: where a sole stands flat on the
+/// ground.
+pub fn planar(p: &Isometry3<f64>) -> Isometry3<f64> {
+    let t = p.translation.vector;
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(t.x, t.y, 0.0),
+        nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, p.rotation.euler_angles().2),
+    )
+}
+
 /// What a sole does this frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SoleTarget {
@@ -301,6 +311,93 @@ impl IkSolver {
         self.add_rows(3..6, er.as_slice(), wr);
     }
 
+    /// The pelvis tasks of `targets` (orientation, height, minimum height), if any.
+    fn add_pelvis_tasks(
+        &mut self,
+        fk: &LinkPoses,
+        targets: &IkTargets,
+        w: &IkWeights,
+    ) -> Result<(), IkError> {
+        if targets.pelvis_rotation.is_some()
+            || targets.pelvis_height.is_some()
+            || targets.pelvis_min_height.is_some()
+        {
+            self.model
+                .point_jacobian_into(fk, self.pelvis, &Vector3::zeros(), &mut self.jac);
+            let pose = fk.poses[self.pelvis];
+            if let Some(r) = targets.pelvis_rotation {
+                if r.coords.iter().any(|v| !v.is_finite()) {
+                    return Err(IkError::NonFiniteTarget {
+                        what: "pelvis rotation",
+                    });
+                }
+                let er = (r * pose.rotation.inverse()).scaled_axis();
+                self.add_rows(3..6, er.as_slice(), w.pelvis_orientation);
+            }
+            if let Some(z) = targets.pelvis_height {
+                if !z.is_finite() {
+                    return Err(IkError::NonFiniteTarget {
+                        what: "pelvis height",
+                    });
+                }
+                self.add_rows(2..3, &[z - pose.translation.vector.z], w.pelvis_height);
+            }
+            if let Some(z) = targets.pelvis_min_height {
+                if !z.is_finite() {
+                    return Err(IkError::NonFiniteTarget {
+                        what: "pelvis min height",
+                    });
+                }
+                let below = z - pose.translation.vector.z;
+                if below > 0.0 {
+                    self.add_rows(2..3, &[below], w.com);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The QP's box: the base step limits, and per joint its position limits (less the
+    /// margin), its velocity limit over `dt` from `frame_start`, and the step limit.
+    fn step_bounds(
+        &self,
+        cfg: &Configuration,
+        frame_start: &Configuration,
+        dt: f64,
+    ) -> (DVector<f64>, DVector<f64>) {
+        let (nv, nd) = (self.model.nv(), self.model.ndof());
+        let mut lo = DVector::zeros(nv);
+        let mut hi = DVector::zeros(nv);
+        for i in 0..6 {
+            let b = if i < 3 {
+                self.max_base_step.0
+            } else {
+                self.max_base_step.1
+            };
+            lo[i] = -b;
+            hi[i] = b;
+        }
+        for d in 0..nd {
+            let m = (self.limit_margin + self.extra_margin[d])
+                .min(0.5 * (self.upper[d] - self.lower[d]));
+            let pos_lo = (self.lower[d] + m) - cfg.q[d];
+            let pos_hi = (self.upper[d] - m) - cfg.q[d];
+            let vel_lo = frame_start.q[d] - self.vmax[d] * dt - cfg.q[d];
+            let vel_hi = frame_start.q[d] + self.vmax[d] * dt - cfg.q[d];
+            let step = self.max_joint_step * self.joint_step_scale[d];
+            let (mut l, mut u) = (pos_lo.max(vel_lo).max(-step), pos_hi.min(vel_hi).min(step));
+            if l > u {
+                // outside the limits already: move towards the range as fast as allowed
+                let mid = 0.5 * (pos_lo + pos_hi);
+                l = mid.clamp(vel_lo.max(-step), vel_hi.min(step));
+                u = l;
+            }
+            lo[6 + d] = l;
+            hi[6 + d] = u;
+        }
+        (lo, hi)
+    }
+
     /// One IK iteration from `cfg`: builds and solves the QP, returns the stepped
     /// configuration. `frame_start` is the configuration at the start of the 30 Hz frame,
     /// from which the velocity limits over `dt` are measured (pass `cfg` and the frame period
@@ -342,42 +439,7 @@ impl IkSolver {
                 SoleTarget::Free => {}
             }
         }
-        if targets.pelvis_rotation.is_some()
-            || targets.pelvis_height.is_some()
-            || targets.pelvis_min_height.is_some()
-        {
-            self.model
-                .point_jacobian_into(&fk, self.pelvis, &Vector3::zeros(), &mut self.jac);
-            let pose = fk.poses[self.pelvis];
-            if let Some(r) = targets.pelvis_rotation {
-                if r.coords.iter().any(|v| !v.is_finite()) {
-                    return Err(IkError::NonFiniteTarget {
-                        what: "pelvis rotation",
-                    });
-                }
-                let er = (r * pose.rotation.inverse()).scaled_axis();
-                self.add_rows(3..6, er.as_slice(), w.pelvis_orientation);
-            }
-            if let Some(z) = targets.pelvis_height {
-                if !z.is_finite() {
-                    return Err(IkError::NonFiniteTarget {
-                        what: "pelvis height",
-                    });
-                }
-                self.add_rows(2..3, &[z - pose.translation.vector.z], w.pelvis_height);
-            }
-            if let Some(z) = targets.pelvis_min_height {
-                if !z.is_finite() {
-                    return Err(IkError::NonFiniteTarget {
-                        what: "pelvis min height",
-                    });
-                }
-                let below = z - pose.translation.vector.z;
-                if below > 0.0 {
-                    self.add_rows(2..3, &[below], w.com);
-                }
-            }
-        }
+        self.add_pelvis_tasks(&fk, targets, &w)?;
         // centre of mass over the stance soles (or the given point)
         let stance: Vec<Vector3<f64>> = (0..2)
             .filter_map(|s| match targets.soles[s] {
@@ -429,36 +491,7 @@ impl IkSolver {
                 self.h[(a, b)] = self.h[(b, a)];
             }
         }
-        // bounds
-        let mut lo = DVector::zeros(nv);
-        let mut hi = DVector::zeros(nv);
-        for i in 0..6 {
-            let b = if i < 3 {
-                self.max_base_step.0
-            } else {
-                self.max_base_step.1
-            };
-            lo[i] = -b;
-            hi[i] = b;
-        }
-        for d in 0..nd {
-            let m = (self.limit_margin + self.extra_margin[d])
-                .min(0.5 * (self.upper[d] - self.lower[d]));
-            let pos_lo = (self.lower[d] + m) - cfg.q[d];
-            let pos_hi = (self.upper[d] - m) - cfg.q[d];
-            let vel_lo = frame_start.q[d] - self.vmax[d] * dt - cfg.q[d];
-            let vel_hi = frame_start.q[d] + self.vmax[d] * dt - cfg.q[d];
-            let step = self.max_joint_step * self.joint_step_scale[d];
-            let (mut l, mut u) = (pos_lo.max(vel_lo).max(-step), pos_hi.min(vel_hi).min(step));
-            if l > u {
-                // outside the limits already: move towards the range as fast as allowed
-                let mid = 0.5 * (pos_lo + pos_hi);
-                l = mid.clamp(vel_lo.max(-step), vel_hi.min(step));
-                u = l;
-            }
-            lo[6 + d] = l;
-            hi[6 + d] = u;
-        }
+        let (lo, hi) = self.step_bounds(cfg, frame_start, dt);
         let sol = solve_box_qp(&self.h, &self.g, &lo, &hi, self.warm.as_deref())?;
         let info = IkIterationInfo {
             qp_iterations: sol.iterations,

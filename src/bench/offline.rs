@@ -7,8 +7,8 @@
 use nalgebra::{Isometry3, Quaternion, Vector3};
 use serde::Serialize;
 
-use super::data::{ClipKinematics, OracleMode};
-use super::infer::WbumiGenerator;
+use crate::generator::wbumi::data::{ClipKinematics, OracleMode};
+use crate::generator::wbumi::infer::WbumiGenerator;
 use crate::generator::{EeFrame, HISTORY, LOOK_AHEAD, PRIMITIVE};
 use crate::metrics;
 use crate::robot::{g1_frames, Configuration, RobotModel};

@@ -5,8 +5,8 @@
 use std::path::Path;
 use std::process::Command;
 
-use super::run::{self, RunError, RunOptions, Schedule};
-use super::{vendored, LocoPolicyTracker, TrackPolicyTracker, VelocityCommand};
+use crate::deploy::policy_run::{self as run, RunError, RunOptions, Schedule};
+use crate::policy::{vendored, LocoPolicyTracker, TrackPolicyTracker, VelocityCommand};
 use crate::robot::{ActuatorTable, RobotModel};
 use crate::sim::SimConfig;
 

@@ -156,11 +156,6 @@ pub struct BalanceGains {
     pub tsid_lead: f64,
 }
 
-/// Half length (m) of the G1 sole's contact rectangle about the sole frame (x, forward).
-pub const SOLE_HALF_LENGTH_M: f64 = 0.085;
-/// Half width (m) of the G1 sole's contact rectangle about the sole frame (y).
-pub const SOLE_HALF_WIDTH_M: f64 = 0.025;
-
 impl Default for BalanceGains {
     fn default() -> Self {
         Self {
