@@ -75,6 +75,14 @@ impl TrackerKind {
     }
 }
 
+/// Balance gains as parameters, less the `tsid` table.
+fn without_tsid(mut gains: serde_json::Value) -> serde_json::Value {
+    if let Some(m) = gains.as_object_mut() {
+        m.remove("tsid");
+    }
+    gains
+}
+
 /// The parameters [`make_tracker`] builds `kind` with (defaults included; the joint gains
 /// are the actuator table's), for a result's provenance.
 pub fn tracker_parameters(kind: TrackerKind, balance_gains: &BalanceGains) -> serde_json::Value {
@@ -84,7 +92,9 @@ pub fn tracker_parameters(kind: TrackerKind, balance_gains: &BalanceGains) -> se
     }
     match kind {
         TrackerKind::Pd => serde_json::json!({ "feed_forward": "stance" }),
-        TrackerKind::Balance | TrackerKind::Tsid => json(balance_gains),
+        // the IK realization never reads the TSID gains
+        TrackerKind::Balance => without_tsid(json(balance_gains)),
+        TrackerKind::Tsid => json(balance_gains),
         TrackerKind::LocoPolicy => serde_json::json!({
             "policy": "loco-ppo",
             "follow": json(&FollowGains::default()),
@@ -95,7 +105,7 @@ pub fn tracker_parameters(kind: TrackerKind, balance_gains: &BalanceGains) -> se
                 "policy": "loco-ppo",
                 "follow": json(&hybrid.follow_gains()),
                 "hybrid": json(&hybrid),
-                "balance": json(balance_gains),
+                "balance": without_tsid(json(balance_gains)),
             })
         }
     }

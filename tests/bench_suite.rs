@@ -57,7 +57,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         declared_variants: Vec::new(),
         rollouts: 2,
         seed: 7,
-        physics: "fast".into(),
+        physics: wbumi::sim::PhysicsPreset::Fast,
         trackers: vec![TrackerKind::Pd],
         tracker: None,
         balance_gains: None,
@@ -176,7 +176,7 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
         declared_variants: Vec::new(),
         rollouts: 2,
         seed: 3,
-        physics: "fast".into(),
+        physics: wbumi::sim::PhysicsPreset::Fast,
         trackers: vec![TrackerKind::Pd],
         tracker: None,
         balance_gains: None,
@@ -310,7 +310,7 @@ fn a_suites_balance_gains_reach_the_tracker_and_its_files() {
 }
 
 /// A suite built in code (or changed after it was read) is checked like a suite file: an
-/// unknown variant or physics preset, or no rollouts, is an error naming the field, not a
+/// unknown variant or no rollouts is an error naming the field, not a
 /// panic.
 #[test]
 fn a_suite_built_in_code_is_checked_before_it_runs() {
@@ -322,7 +322,7 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
         declared_variants: Vec::new(),
         rollouts: 1,
         seed: 0,
-        physics: "fast".into(),
+        physics: wbumi::sim::PhysicsPreset::Fast,
         trackers: vec![TrackerKind::Pd],
         tracker: None,
         balance_gains: None,
@@ -336,13 +336,6 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
                 ..good.clone()
             },
             "variants[1]",
-        ),
-        (
-            SuiteSpec {
-                physics: "turbo".into(),
-                ..good.clone()
-            },
-            "physics",
         ),
         (
             SuiteSpec {
@@ -377,7 +370,7 @@ fn a_suite_of_two_trackers_runs_every_cell_under_each() {
         declared_variants: Vec::new(),
         rollouts: 2,
         seed: 1,
-        physics: "fast".into(),
+        physics: wbumi::sim::PhysicsPreset::Fast,
         trackers: vec![TrackerKind::Pd, TrackerKind::Hybrid],
         tracker: None,
         balance_gains: None,
@@ -542,7 +535,10 @@ fn a_suite_declares_a_variant_with_its_own_checkpoint() {
     );
     let provenance = serde_json::to_string(&run.summary.provenance).unwrap();
     // each checkpoint's weights hashed (outside the repository: by their folder's name)
-    for file in ["…/checkpoint/model.safetensors", "…/untrained/model.safetensors"] {
+    for file in [
+        "…/checkpoint/model.safetensors",
+        "…/untrained/model.safetensors",
+    ] {
         assert!(provenance.contains(file), "{file} not in {provenance}");
     }
 

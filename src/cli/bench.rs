@@ -297,7 +297,7 @@ fn record_worst_rollouts(
     k: usize,
     dir: &Path,
 ) -> Result<()> {
-    let sim = SimConfig::preset(&spec.physics).context("physics preset")?;
+    let sim = SimConfig::of(spec.physics);
     for &tracker in &spec.trackers {
         for sc_name in &spec.scenarios {
             let scenario = wbumi::scenario::find_scenario(sc_name)?;

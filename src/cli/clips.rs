@@ -2,14 +2,14 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 
 use wbumi::control::feasibility::DemandOptions;
 use wbumi::control::{BalanceGains, GravityFeedForward};
 use wbumi::deploy::episode::{self, EpisodeOptions, EpisodeSummary};
 use wbumi::motion::read_motion;
 use wbumi::robot::{self};
-use wbumi::sim::SimConfig;
+use wbumi::sim::{PhysicsPreset, SimConfig};
 use wbumi::trackers::{make_tracker_with_gains, TrackerKind};
 
 use super::*;
@@ -109,8 +109,8 @@ pub struct BenchTrackersArgs {
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
     /// Physics preset.
-    #[arg(long, default_value = "accurate")]
-    physics: String,
+    #[arg(long, value_enum, default_value_t = PhysicsPreset::Accurate)]
+    physics: PhysicsPreset,
     /// Gains of the balance tracker (a TOML file of `BalanceGains` fields; the ones it
     /// leaves out keep their defaults).
     #[arg(long)]
@@ -261,8 +261,7 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
     use rayon::prelude::*;
     check_speed(speed)?;
     let (model, table) = crate::cli::load_default()?;
-    let cfg = SimConfig::preset(&physics)
-        .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
+    let cfg = SimConfig::of(physics);
     let gains = match &balance_gains {
         Some(path) => crate::cli::read_balance_gains(path)?,
         None => BalanceGains::default(),

@@ -16,7 +16,7 @@ use wbumi::control::GravityFeedForward;
 use wbumi::deploy::episode::EpisodeSummary;
 use wbumi::interface::Tracker;
 use wbumi::motion::read_motion;
-use wbumi::sim::SimConfig;
+use wbumi::sim::{PhysicsPreset, SimConfig};
 use wbumi::trackers::{make_tracker, TrackerKind};
 
 use wbumi::control::BalanceGains;
@@ -42,8 +42,8 @@ pub fn load_default() -> Result<(RobotModel, ActuatorTable)> {
 #[derive(clap::Args, Clone)]
 pub struct PhysicsArgs {
     /// Physics preset: accurate (dt 0.002, 1 substep), fast (dt 0.005, 2), reference (dt 0.002, 4).
-    #[arg(long, default_value = "accurate")]
-    pub physics: String,
+    #[arg(long, value_enum, default_value_t = PhysicsPreset::Accurate)]
+    pub physics: PhysicsPreset,
     /// Override the physics step (s).
     #[arg(long)]
     pub dt: Option<f64>,
@@ -83,7 +83,7 @@ impl PhysicsArgs {
     }
 
     pub fn config(&self) -> Result<SimConfig> {
-        let mut c = SimConfig::preset_with(&self.physics, self.dt, self.substeps)?;
+        let mut c = SimConfig::preset_with(self.physics, self.dt, self.substeps);
         c.self_collision = self.self_collision;
         Ok(c)
     }

@@ -10,14 +10,14 @@ use wbumi::deploy::policy_run::{self as run, RunOptions, Schedule};
 use wbumi::log::McapRecorder;
 use wbumi::policy::{vendored, LocoPolicyTracker, TrackPolicyTracker, VelocityCommand};
 use wbumi::robot::{self, ActuatorTable, RobotModel};
-use wbumi::sim::SimConfig;
+use wbumi::sim::{PhysicsPreset, SimConfig};
 
 /// Physics for a policy command.
 #[derive(clap::Args, Clone)]
 pub struct PolicyPhysics {
     /// Physics preset (policy: dt 0.005 s; accurate, fast, reference).
-    #[arg(long, default_value = "policy")]
-    physics: String,
+    #[arg(long, value_enum, default_value_t = PhysicsPreset::Policy)]
+    physics: PhysicsPreset,
     /// Override the physics step (s); must divide the 20 ms policy period.
     #[arg(long)]
     dt: Option<f64>,
@@ -38,7 +38,7 @@ pub struct PolicyPhysics {
 
 impl PolicyPhysics {
     fn config(&self) -> Result<SimConfig> {
-        let mut c = SimConfig::preset_with(&self.physics, self.dt, self.substeps)?;
+        let mut c = SimConfig::preset_with(self.physics, self.dt, self.substeps);
         if let Some(n) = self.pgs_iterations {
             c.pgs_iterations = n;
             c.name = format!("{}-pgs{n}", c.name);

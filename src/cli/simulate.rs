@@ -2,13 +2,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 
 use wbumi::bench::physics;
 use wbumi::deploy::episode::{self, EpisodeOptions};
 use wbumi::motion::read_motion;
 use wbumi::robot::RobotModel;
-use wbumi::sim::SimConfig;
+use wbumi::sim::{PhysicsPreset, SimConfig};
 use wbumi::trackers::TrackerKind;
 
 use super::*;
@@ -48,8 +48,8 @@ pub struct RolloutArgs {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Physics preset.
-    #[arg(long, default_value = "fast")]
-    physics: String,
+    #[arg(long, value_enum, default_value_t = PhysicsPreset::Fast)]
+    physics: PhysicsPreset,
     /// Tracker.
     #[arg(long, value_enum, default_value = "pd")]
     tracker: TrackerKind,
@@ -293,8 +293,7 @@ pub fn rollout(args: RolloutArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("--variant: {e}"))?,
         None => wbumi::deploy::Variant::named(&variant)?,
     };
-    let sim = SimConfig::preset(&physics)
-        .with_context(|| format!("--physics: unknown preset \"{physics}\""))?;
+    let sim = SimConfig::of(physics);
     let rollout_seed = wbumi::bench::suite::rollout_seed(seed, &scenario.name, index);
     let setup = wbumi::deploy::RolloutSetup {
         model: &model,

@@ -106,54 +106,9 @@ pub struct BalanceGains {
     /// anchored reference puts it decaying (without it, a lift tick could move the anchor by
     /// centimetres and the swing target further).
     pub lift_blend_s: f64,
-    /// TSID only ([`super::tsid`]): friction coefficient of the contact forces' linearized
-    /// cones (the simulated ground's is 1.0).
-    pub tsid_friction: f64,
-    /// TSID: damping (1/s) of a planted sole corner's velocity in its contact task.
-    pub tsid_contact_damping: f64,
-    /// TSID: the contact forces act at the corners of the sole's contact rectangle scaled
-    /// by this about its centre (below 1: the centre of pressure kept off the edges, which
-    /// the soles' collision spheres cannot press on without tipping).
-    pub tsid_sole_scale: f64,
-    /// TSID: weight of the root's rows of the equations of motion.
-    pub tsid_dynamics_weight: f64,
-    /// TSID: weight of the planted soles' no-acceleration task.
-    pub tsid_contact_weight: f64,
-    /// TSID: weight of the horizontal CoM acceleration task.
-    pub tsid_com_weight: f64,
-    /// TSID: weight of the vertical CoM damping task.
-    pub tsid_com_z_weight: f64,
-    /// TSID: damping (1/s) of the CoM's vertical velocity.
-    pub tsid_com_z_damping: f64,
-    /// TSID: the most (m/s²) a swing sole's PD law may ask (its rotation: this over the
-    /// sole's half length, rad/s²).
-    pub tsid_swing_max_acc: f64,
-    /// TSID: DCM feedback gain of the desired ZMP, `p = p_ref + k (ξ − ξ_ref)` (above 1
-    /// the DCM error decays).
-    pub tsid_k_zmp: f64,
-    /// TSID: stiffness (1/s²) of the pelvis height and orientation tasks (critically
-    /// damped, as every TSID PD law).
-    pub tsid_pelvis_kp: f64,
-    /// TSID: weight of the pelvis orientation task.
-    pub tsid_pelvis_weight: f64,
-    /// TSID: weight of the pelvis height task (low: a retargeted reference's pelvis often
-    /// sits higher than the legs reach with both soles flat).
-    pub tsid_height_weight: f64,
-    /// TSID: stiffness (1/s²) of the swing soles' pose tasks.
-    pub tsid_swing_kp: f64,
-    /// TSID: weight of the swing soles' pose tasks.
-    pub tsid_swing_weight: f64,
-    /// TSID: stiffness (1/s²) of the joint posture task.
-    pub tsid_posture_kp: f64,
-    /// TSID: weight of the upper body's posture task.
-    pub tsid_posture_weight: f64,
-    /// TSID: weight of the legs' posture task.
-    pub tsid_leg_posture_weight: f64,
-    /// TSID: scale of the inner PD gains around the solved motion.
-    pub tsid_pd_scale: f64,
-    /// TSID: how far ahead (in control ticks) the inner PD's targets sit on the solved
-    /// motion.
-    pub tsid_lead: f64,
+    /// The gains of the torque-level realization, the `tsid` tracker's alone (a
+    /// `[balance_gains.tsid]` table in a file).
+    pub tsid: TsidGains,
 }
 
 impl Default for BalanceGains {
@@ -188,28 +143,117 @@ impl Default for BalanceGains {
             plan_margin_double_m: 0.045,
             lift_load_share: 0.1,
             lift_blend_s: 0.2,
-            tsid_friction: 0.6,
-            tsid_contact_damping: 10.0,
-            tsid_sole_scale: 0.75,
-            tsid_dynamics_weight: 1e4,
-            tsid_contact_weight: 1e4,
-            tsid_com_weight: 10.0,
-            tsid_com_z_weight: 10.0,
-            tsid_com_z_damping: 10.0,
-            tsid_swing_max_acc: 20.0,
-            tsid_k_zmp: 2.0,
-            tsid_pelvis_kp: 100.0,
-            tsid_pelvis_weight: 10.0,
-            tsid_height_weight: 1.0,
-            tsid_swing_kp: 400.0,
-            tsid_swing_weight: 10.0,
-            tsid_posture_kp: 100.0,
-            tsid_posture_weight: 1.0,
-            tsid_leg_posture_weight: 1e-3,
-            tsid_pd_scale: 1.0,
-            tsid_lead: 0.5,
+            tsid: TsidGains::default(),
         }
     }
+}
+
+/// Gains of the torque-level realization of the stabilizer ([`super::tsid`], the `tsid`
+/// tracker): its QP's task weights and stiffnesses, contact model and inner PD.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TsidGains {
+    /// Friction coefficient of the contact forces' linearized
+    /// cones (the simulated ground's is 1.0).
+    pub friction: f64,
+    /// Damping (1/s) of a planted sole corner's velocity in its contact task.
+    pub contact_damping: f64,
+    /// The contact forces act at the corners of the sole's contact rectangle scaled
+    /// by this about its centre (below 1: the centre of pressure kept off the edges, which
+    /// the soles' collision spheres cannot press on without tipping).
+    pub sole_scale: f64,
+    /// Weight of the root's rows of the equations of motion.
+    pub dynamics_weight: f64,
+    /// Weight of the planted soles' no-acceleration task.
+    pub contact_weight: f64,
+    /// Weight of the horizontal CoM acceleration task.
+    pub com_weight: f64,
+    /// Weight of the vertical CoM damping task.
+    pub com_z_weight: f64,
+    /// Damping (1/s) of the CoM's vertical velocity.
+    pub com_z_damping: f64,
+    /// The most (m/s²) a swing sole's PD law may ask (its rotation: this over the
+    /// sole's half length, rad/s²).
+    pub swing_max_acc: f64,
+    /// DCM feedback gain of the desired ZMP, `p = p_ref + k (ξ − ξ_ref)` (above 1
+    /// the DCM error decays).
+    pub k_zmp: f64,
+    /// Stiffness (1/s²) of the pelvis height and orientation tasks (critically
+    /// damped, as every TSID PD law).
+    pub pelvis_kp: f64,
+    /// Weight of the pelvis orientation task.
+    pub pelvis_weight: f64,
+    /// Weight of the pelvis height task (low: a retargeted reference's pelvis often
+    /// sits higher than the legs reach with both soles flat).
+    pub height_weight: f64,
+    /// Stiffness (1/s²) of the swing soles' pose tasks.
+    pub swing_kp: f64,
+    /// Weight of the swing soles' pose tasks.
+    pub swing_weight: f64,
+    /// Stiffness (1/s²) of the joint posture task.
+    pub posture_kp: f64,
+    /// Weight of the upper body's posture task.
+    pub posture_weight: f64,
+    /// Weight of the legs' posture task.
+    pub leg_posture_weight: f64,
+    /// Scale of the inner PD gains around the solved motion.
+    pub pd_scale: f64,
+    /// How far ahead (in control ticks) the inner PD's targets sit on the solved
+    /// motion.
+    pub lead: f64,
+}
+
+impl Default for TsidGains {
+    fn default() -> Self {
+        Self {
+            friction: 0.6,
+            contact_damping: 10.0,
+            sole_scale: 0.75,
+            dynamics_weight: 1e4,
+            contact_weight: 1e4,
+            com_weight: 10.0,
+            com_z_weight: 10.0,
+            com_z_damping: 10.0,
+            swing_max_acc: 20.0,
+            k_zmp: 2.0,
+            pelvis_kp: 100.0,
+            pelvis_weight: 10.0,
+            height_weight: 1.0,
+            swing_kp: 400.0,
+            swing_weight: 10.0,
+            posture_kp: 100.0,
+            posture_weight: 1.0,
+            leg_posture_weight: 1e-3,
+            pd_scale: 1.0,
+            lead: 0.5,
+        }
+    }
+}
+
+/// Every number in `fields` (and in its tables, named `table.field`) finite and
+/// non-negative; the error is (field, what is wrong).
+fn check_non_negative(
+    prefix: &str,
+    fields: &serde_json::Map<String, serde_json::Value>,
+) -> Result<(), (String, String)> {
+    for (name, value) in fields {
+        let name = format!("{prefix}{name}");
+        if let serde_json::Value::Object(table) = value {
+            check_non_negative(&format!("{name}."), table)?;
+            continue;
+        }
+        // a non-finite float serializes as null
+        let v = value.as_f64().unwrap_or(f64::NAN);
+        if !(v.is_finite() && v >= 0.0) {
+            let got = if value.is_null() {
+                "a non-finite number".to_string()
+            } else {
+                value.to_string()
+            };
+            return Err((name, format!("must be finite and non-negative, got {got}")));
+        }
+    }
+    Ok(())
 }
 
 impl BalanceGains {
@@ -221,18 +265,7 @@ impl BalanceGains {
             Ok(serde_json::Value::Object(m)) => m,
             _ => return Err(("*".into(), "gains do not serialize".into())),
         };
-        for (name, value) in fields {
-            // a non-finite float serializes as null
-            let v = value.as_f64().unwrap_or(f64::NAN);
-            if !(v.is_finite() && v >= 0.0) {
-                let got = if value.is_null() {
-                    "a non-finite number".to_string()
-                } else {
-                    value.to_string()
-                };
-                return Err((name, format!("must be finite and non-negative, got {got}")));
-            }
-        }
+        check_non_negative("", &fields)?;
         for (name, value) in [
             ("force_decay_s", self.force_decay_s),
             ("ik_max_leg_step_rad", self.ik_max_leg_step_rad),
@@ -242,5 +275,42 @@ impl BalanceGains {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tsid_gains_are_their_own_table() {
+        let g: BalanceGains = toml::from_str("k_dcm = 0.7\n[tsid]\nfriction = 0.5\n").unwrap();
+        assert_eq!(g.k_dcm, 0.7);
+        assert_eq!(g.tsid.friction, 0.5);
+        assert_eq!(g.tsid.k_zmp, TsidGains::default().k_zmp);
+        // the old flat spelling is refused by name
+        let e = toml::from_str::<BalanceGains>("tsid_friction = 0.5\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("tsid_friction"), "{e}");
+        let e = toml::from_str::<BalanceGains>("[tsid]\nfrictoin = 0.5\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("frictoin"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_gain_is_named_inside_its_table() {
+        assert!(BalanceGains::default().check().is_ok());
+        let mut g = BalanceGains::default();
+        g.tsid.swing_kp = -1.0;
+        assert_eq!(g.check().unwrap_err().0, "tsid.swing_kp");
+        g.tsid.swing_kp = f64::NAN;
+        let (field, message) = g.check().unwrap_err();
+        assert_eq!(field, "tsid.swing_kp");
+        assert!(message.contains("non-finite"), "{message}");
+        let mut g = BalanceGains::default();
+        g.k_dcm = -0.5;
+        assert_eq!(g.check().unwrap_err().0, "k_dcm");
     }
 }

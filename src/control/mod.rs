@@ -11,6 +11,7 @@ pub mod sole;
 pub mod tsid;
 
 pub use balance::{BalanceGains, BalanceTelemetry, BalanceTracker};
+pub use gains::TsidGains;
 pub use pd::{quasi_static_torques, GravityFeedForward, PdTracker};
 
 use crate::interface::{JointCommand, MeasuredState, Reference, Tracker};

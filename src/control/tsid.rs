@@ -24,7 +24,7 @@
 //! velocity targets at the solved motion a fraction of a tick ahead: the inner PD then only
 //! corrects what the 50 Hz model gets wrong between ticks. Because the contact forces are
 //! unilateral and inside their friction cones (at the corners of the sole rectangle scaled
-//! by [`BalanceGains::tsid_sole_scale`]), the QP follows a reference whose ZMP leaves the
+//! by [`BalanceGains::tsid.sole_scale`]), the QP follows a reference whose ZMP leaves the
 //! support only as far as its model of the ground can carry it. Measured, that model is
 //! where it falls short: the forces it plans are not the ones the feet carry under the
 //! stiff inner PD (see the README's *Trackers*), and it falls more than the IK realization.
@@ -158,15 +158,15 @@ fn add_pelvis_rows(
     g: &mut DVector<f64>,
 ) {
     let p = cfg.base.translation.vector;
-    let kp = gains.tsid_pelvis_kp;
+    let kp = gains.tsid.pelvis_kp;
     let az = kp * (goals.pelvis_height - p.z).clamp(-0.02, 0.02) - kd_of(kp) * v[2];
     let e = (goals.pelvis_rotation * cfg.base.rotation.inverse()).scaled_axis();
     let w = Vector3::new(v[3], v[4], v[5]);
     let alpha = e * kp - w * kd_of(kp);
-    let wz = gains.tsid_height_weight;
+    let wz = gains.tsid.height_weight;
     h[(2, 2)] += wz;
     g[2] -= wz * az;
-    let wz = gains.tsid_pelvis_weight;
+    let wz = gains.tsid.pelvis_weight;
     for i in 0..3 {
         h[(3 + i, 3 + i)] += wz;
         g[3 + i] -= wz * alpha[i];
@@ -231,7 +231,7 @@ impl WholeBodyQp {
     ) -> (DMatrix<f64>, DMatrix<f64>, DVector<f64>) {
         let nv = model.nv();
         let nl = planted.len() * CORNERS * EDGES;
-        let kv = gains.tsid_contact_damping;
+        let kv = gains.tsid.contact_damping;
         // generalized force of each λ: J_cᵀ e (nv x nl)
         let mut phi = DMatrix::zeros(nv, nl);
         let mut contact_a = DMatrix::zeros(planted.len() * CORNERS * 3, n);
@@ -282,7 +282,7 @@ impl WholeBodyQp {
             let tw = &self.jac * &d.v;
             let drift = (vp - vm) / (2.0 * DRIFT_EPS_S);
             let pose = d.fk.poses[link];
-            let kp = gains.tsid_swing_kp;
+            let kp = gains.tsid.swing_kp;
             let kd = kd_of(kp);
             let cap = |x: Vector3<f64>, max: f64| {
                 if x.norm() > max {
@@ -294,12 +294,12 @@ impl WholeBodyQp {
             let lin = cap(
                 (goal.pose.translation.vector - pose.translation.vector) * kp
                     + (goal.lin_vel - tw.fixed_rows::<3>(0)) * kd,
-                gains.tsid_swing_max_acc,
+                gains.tsid.swing_max_acc,
             );
             let rot = cap(
                 (goal.pose.rotation * pose.rotation.inverse()).scaled_axis() * kp
                     + (goal.ang_vel - tw.fixed_rows::<3>(3)) * kd,
-                gains.tsid_swing_max_acc / SOLE_HALF_LENGTH_M,
+                gains.tsid.swing_max_acc / SOLE_HALF_LENGTH_M,
             );
             let mut a = DMatrix::zeros(6, n);
             a.view_mut((0, 0), (6, nv)).copy_from(&self.jac);
@@ -308,7 +308,7 @@ impl WholeBodyQp {
                 b[i] = lin[i] - drift[i];
                 b[3 + i] = rot[i] - drift[3 + i];
             }
-            add_rows(h, g, &a, &b, gains.tsid_swing_weight);
+            add_rows(h, g, &a, &b, gains.tsid.swing_weight);
         }
     }
 
@@ -323,13 +323,13 @@ impl WholeBodyQp {
         g: &mut DVector<f64>,
     ) {
         let ndof = self.leg.len();
-        let kp = gains.tsid_posture_kp;
+        let kp = gains.tsid.posture_kp;
         let kd = kd_of(kp);
         for d in 0..ndof {
             let w = if self.leg[d] {
-                gains.tsid_leg_posture_weight
+                gains.tsid.leg_posture_weight
             } else {
-                gains.tsid_posture_weight
+                gains.tsid.posture_weight
             };
             let acc = kp * (goals.posture[d] - cfg.q[d]) + kd * (goals.posture_qd[d] - v[6 + d]);
             h[(6 + d, 6 + d)] += w;
@@ -404,8 +404,8 @@ impl WholeBodyQp {
         // (1) dynamics, root rows (scaled to accelerations by the total mass)
         let mass = model.total_mass();
         let (hx, hy) = (
-            SOLE_HALF_LENGTH_M * gains.tsid_sole_scale,
-            SOLE_HALF_WIDTH_M * gains.tsid_sole_scale,
+            SOLE_HALF_LENGTH_M * gains.tsid.sole_scale,
+            SOLE_HALF_WIDTH_M * gains.tsid.sole_scale,
         );
         let corners_local: [Vector3<f64>; CORNERS] = [
             Vector3::new(hx, hy, 0.0),
@@ -413,7 +413,7 @@ impl WholeBodyQp {
             Vector3::new(-hx, hy, 0.0),
             Vector3::new(-hx, -hy, 0.0),
         ];
-        let mu = gains.tsid_friction;
+        let mu = gains.tsid.friction;
         let edges: [Vector3<f64>; EDGES] = [
             Vector3::new(mu, 0.0, 1.0),
             Vector3::new(-mu, 0.0, 1.0),
@@ -433,7 +433,7 @@ impl WholeBodyQp {
                 &mut g,
                 &a,
                 &b.into_owned(),
-                gains.tsid_dynamics_weight,
+                gains.tsid.dynamics_weight,
             );
         }
         // (2) contacts
@@ -443,7 +443,7 @@ impl WholeBodyQp {
                 &mut g,
                 &contact_a,
                 &contact_b,
-                gains.tsid_contact_weight,
+                gains.tsid.contact_weight,
             );
         }
         // (3) CoM, horizontal
@@ -461,14 +461,14 @@ impl WholeBodyQp {
                 goals.com_acc_xy.x - drift[0],
                 goals.com_acc_xy.y - drift[1],
             ]);
-            add_rows(&mut h, &mut g, &a, &b, gains.tsid_com_weight);
+            add_rows(&mut h, &mut g, &a, &b, gains.tsid.com_weight);
             // vertically, the CoM's velocity is damped: nothing else may launch the body
             // (a swing sole on a straight leg can only be lifted by lifting the pelvis)
             let mut a = DMatrix::zeros(1, n);
             a.view_mut((0, 0), (1, nv)).copy_from(&jc.rows(2, 1));
             let vz = (jc.row(2) * &vv)[0];
-            let b = DVector::from_vec(vec![-gains.tsid_com_z_damping * vz - drift[2]]);
-            add_rows(&mut h, &mut g, &a, &b, gains.tsid_com_z_weight);
+            let b = DVector::from_vec(vec![-gains.tsid.com_z_damping * vz - drift[2]]);
+            add_rows(&mut h, &mut g, &a, &b, gains.tsid.com_z_weight);
         }
         add_pelvis_rows(cfg, v, goals, gains, &mut h, &mut g);
         self.add_swing_rows(model, &drift, goals, gains, n, &mut h, &mut g);
@@ -598,7 +598,7 @@ mod tests {
         let (model, cfg, fk, v, qd, g) = (&f.model, &f.cfg, &f.fk, &f.v, &f.qd, &f.gains);
         let goals = goals_at(cfg, qd, Vector2::new(0.0, 20.0));
         let sol = f.qp.solve(model, cfg, fk, v, &goals, g).unwrap();
-        let mu = g.tsid_friction;
+        let mu = g.tsid.friction;
         for f in sol.sole_force {
             assert!(f.z >= -1e-9, "{f:?}");
             // the pyramid's edges bound each tangential component by μ f_z
@@ -640,7 +640,7 @@ mod tests {
         let acc = &jac * &sol.acc;
         // at rest the drift is zero: the sole's acceleration is most of the PD law's,
         // 400 × 0.05 (the rest given up to the CoM and pelvis tasks it disturbs)
-        let want = g.tsid_swing_kp * 0.05;
+        let want = g.tsid.swing_kp * 0.05;
         assert!(
             acc[2] > 0.7 * want && acc[2] < 1.01 * want,
             "{} vs {want}",

@@ -48,6 +48,47 @@ pub enum SimError {
     },
 }
 
+/// The physics presets by name (`default` is `accurate`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum PhysicsPreset {
+    /// dt 0.002 s, 1 substep: standing and replay checks.
+    #[serde(alias = "default")]
+    #[value(alias = "default")]
+    Accurate,
+    /// dt 0.005 s, 2 substeps: the suites.
+    Fast,
+    /// dt 0.002 s, 4 substeps: convergence checks.
+    Reference,
+    /// dt 0.005 s, 2 substeps, the learned policies' own runs.
+    Policy,
+}
+
+impl PhysicsPreset {
+    /// The preset of that name (`default`: `accurate`).
+    pub fn named(name: &str) -> Option<Self> {
+        match name {
+            "policy" => Some(Self::Policy),
+            "accurate" | "default" => Some(Self::Accurate),
+            "fast" => Some(Self::Fast),
+            "reference" => Some(Self::Reference),
+            _ => None,
+        }
+    }
+
+    /// Its name in files and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Accurate => "accurate",
+            Self::Fast => "fast",
+            Self::Reference => "reference",
+            Self::Policy => "policy",
+        }
+    }
+}
+
 /// Physics settings. `substeps` is rapier's `num_solver_iterations` (its TGS-soft solver
 /// substeps the whole step that many times, rebuilding the multibody mass matrix each time).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -124,26 +165,23 @@ impl SimConfig {
 
     /// Looks a preset up by name (`accurate`, `fast`, `reference`, `policy`).
     pub fn preset(name: &str) -> Option<Self> {
-        match name {
-            "policy" => Some(Self::policy()),
-            "accurate" | "default" => Some(Self::accurate()),
-            "fast" => Some(Self::fast()),
-            "reference" => Some(Self::reference()),
-            _ => None,
+        PhysicsPreset::named(name).map(Self::of)
+    }
+
+    /// The settings of a preset.
+    pub fn of(preset: PhysicsPreset) -> Self {
+        match preset {
+            PhysicsPreset::Policy => Self::policy(),
+            PhysicsPreset::Accurate => Self::accurate(),
+            PhysicsPreset::Fast => Self::fast(),
+            PhysicsPreset::Reference => Self::reference(),
         }
     }
 
-    /// The preset `name` with its step and substeps overridden where given (the name then
-    /// says so: `fast-dt0.004-sub3`); an unknown preset is an error listing the known ones.
-    pub fn preset_with(
-        name: &str,
-        dt: Option<f64>,
-        substeps: Option<usize>,
-    ) -> Result<Self, SimError> {
-        let mut c = Self::preset(name).ok_or_else(|| SimError::Config {
-            field: "physics",
-            message: format!("unknown preset \"{name}\" (accurate, fast, reference, policy)"),
-        })?;
+    /// The preset with its step and substeps overridden where given (the name then says
+    /// so: `fast-dt0.004-sub3`).
+    pub fn preset_with(preset: PhysicsPreset, dt: Option<f64>, substeps: Option<usize>) -> Self {
+        let mut c = Self::of(preset);
         if let Some(dt) = dt {
             c.dt = dt;
             c.name = format!("{}-dt{dt}", c.name);
@@ -152,7 +190,7 @@ impl SimConfig {
             c.substeps = s;
             c.name = format!("{}-sub{s}", c.name);
         }
-        Ok(c)
+        c
     }
 
     /// All presets, for benchmarks.

@@ -102,7 +102,7 @@ pub fn run_suite(
         .iter()
         .map(|v| spec.variant(v).expect("validated"))
         .collect();
-    let sim = SimConfig::preset(&spec.physics).expect("validated");
+    let sim = SimConfig::of(spec.physics);
     let mut jobs = Vec::new();
     for ti in 0..spec.trackers.len() {
         for si in 0..scenarios.len() {

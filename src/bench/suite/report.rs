@@ -110,7 +110,7 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
     let _ = writeln!(
         s,
         "{} rollouts per cell; physics `{}`, trackers {}, seed {}; wbumi {}. Metrics are averaged over each rollout's 50 Hz control ticks, then mean ± sample std across the rollouts that stayed upright and did not error; each cell gives that n / rollouts. A rollout that fell is in the Fell row and in no mean. The lowest mean is bold only among the cells where every rollout was measured. Foot slip (loaded sole): horizontal ankle speed while the sole carries more than 5 % of the robot's weight (the contact forces); the paper's rule (ankle below 8 cm and slower than 0.1 m/s, which caps it at 10 cm/s) is the row below; a foot that was never in stance is left out, not counted as 0. EE errors are against the anchored DP-stand-in targets; MPJPE and joint error against each method's own reference (they do not apply to `direct-ee`, which has none). Where a scenario has a recorded motion, FID compares the clip features (frozen encoder `models/fid`) of the rollouts' executed motions with the clip's (a point mass: FID = ‖μ − f_clip‖² + tr Σ).\n",
-        spec.rollouts, spec.physics, trackers_label(spec), spec.seed, summary.version
+        spec.rollouts, spec.physics.name(), trackers_label(spec), spec.seed, summary.version
     );
     provenance_header(&mut s, summary);
     let all: Vec<&CellSummary> = summary.cells.iter().collect();

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::deploy::Variant;
-use crate::sim::SimConfig;
+use crate::sim::PhysicsPreset;
 use crate::trackers::TrackerKind;
 
 /// Errors of the suite.
@@ -56,7 +56,7 @@ pub struct SuiteSpec {
     pub seed: u64,
     /// Physics preset.
     #[serde(default = "default_physics")]
-    pub physics: String,
+    pub physics: PhysicsPreset,
     /// The trackers that execute every scenario × variant (cells are scenario × variant ×
     /// tracker); empty in a file that names one `tracker` instead (see [`SuiteSpec::find`]).
     #[serde(default, deserialize_with = "non_empty_trackers")]
@@ -191,8 +191,8 @@ fn non_empty_trackers<'de, D: serde::Deserializer<'de>>(
     Ok(trackers)
 }
 
-fn default_physics() -> String {
-    "fast".into()
+fn default_physics() -> PhysicsPreset {
+    PhysicsPreset::Fast
 }
 
 /// When a cell counts as regressed against a baseline: a metric mean grows by more than
@@ -340,12 +340,6 @@ impl SuiteSpec {
                 })?;
             }
         }
-        if SimConfig::preset(&self.physics).is_none() {
-            return Err(bad(
-                "physics",
-                format!("unknown preset \"{}\"", self.physics),
-            ));
-        }
         self.check_balance_gains()
             .map_err(|(field, message)| bad(&field, message))
     }
@@ -419,6 +413,20 @@ pub fn rollout_seed(suite_seed: u64, scenario: &str, index: usize) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_unknown_physics_preset_is_refused_with_the_known_ones() {
+        let text = "name = \"x\"\nscenarios = [\"drawer_close\"]\nvariants = [\"ik\"]\n\
+                    rollouts = 1\nphysics = \"turbo\"\n";
+        let e = toml::from_str::<SuiteSpec>(text).unwrap_err().to_string();
+        assert!(
+            e.contains("physics") && e.contains("turbo") && e.contains("accurate"),
+            "{e}"
+        );
+        let ok = text.replace("turbo", "default");
+        let spec: SuiteSpec = toml::from_str(&ok).unwrap();
+        assert_eq!(spec.physics, PhysicsPreset::Accurate);
+    }
 
     #[test]
     fn seeds_differ_per_scenario_and_index_not_per_variant() {

@@ -367,7 +367,7 @@ mod tests {
             declared_variants: Vec::new(),
             rollouts,
             seed: 0,
-            physics: "fast".into(),
+            physics: crate::sim::PhysicsPreset::Fast,
             trackers: vec![TrackerKind::Pd],
             tracker: None,
             balance_gains: None,

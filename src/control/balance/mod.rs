@@ -39,7 +39,7 @@
 //!    configuration.
 //!
 //! [`BalanceTracker::new_tsid`] realizes steps 4–9 by task-space inverse dynamics instead
-//! ([`super::tsid`]): the desired ZMP `p_ref + tsid_k_zmp (ξ − ξ_ref)` sets the CoM's
+//! ([`super::tsid`]): the desired ZMP `p_ref + tsid.k_zmp (ξ − ξ_ref)` sets the CoM's
 //! pendulum acceleration, and one QP over accelerations and friction-cone contact forces
 //! gives the joint torques (experimental: it falls more than the IK realization).
 //!

@@ -475,7 +475,7 @@ impl BalanceTracker {
                 None
             }
         });
-        let p_des = plan.zmp_ref + (dcm.xi - plan.xi_ref) * g.tsid_k_zmp;
+        let p_des = plan.zmp_ref + (dcm.xi - plan.xi_ref) * g.tsid.k_zmp;
         let goals = TsidGoals {
             contact: self.planted.map(|p| p.is_some()),
             swing,
@@ -506,7 +506,7 @@ impl BalanceTracker {
             t.share = fz.map(|f| f / total);
             t.cop = sol.sole_cop.map(|c| [c.x, c.y]);
         }
-        let lead = g.tsid_lead * dt;
+        let lead = g.tsid.lead * dt;
         let ndof = measured.qd.len();
         let acc = |d: usize| sol.acc[6 + d];
         let q = (0..ndof)
@@ -517,8 +517,8 @@ impl BalanceTracker {
         Some(JointCommand {
             q,
             qd,
-            kp: self.kp.iter().map(|k| k * g.tsid_pd_scale).collect(),
-            kd: self.kd.iter().map(|k| k * g.tsid_pd_scale).collect(),
+            kp: self.kp.iter().map(|k| k * g.tsid.pd_scale).collect(),
+            kd: self.kd.iter().map(|k| k * g.tsid.pd_scale).collect(),
             tau_ff: sol
                 .tau
                 .iter()
