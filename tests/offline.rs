@@ -124,3 +124,62 @@ fn clips_too_short_for_a_segment_are_an_error_not_zeros() {
     .unwrap();
     assert_eq!((long.segments, long.failed, long.fid), (2, 0, None));
 }
+
+/// The clips of a split: only the split's categories (others and unknown ones left out and
+/// named), at most `max_clips` spread over them, each cut to `max_seconds`.
+#[test]
+fn a_split_takes_its_own_categories_spread_and_cut() {
+    use wbumi::bench::offline::{checkpoint_splits, split_clips};
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-offline-split-{}", std::process::id()));
+    let report = Synthesizer::new(&model, &table)
+        .unwrap()
+        .run(
+            &SynthOptions {
+                hours: 0.01,
+                seed: 5,
+            },
+            &dir,
+            |_| {},
+        )
+        .unwrap();
+    let motions: Vec<wbumi::motion::Motion> =
+        report.files.iter().map(|f| npz::read(f).unwrap()).collect();
+    assert!(motions.len() >= 4, "{} clips", motions.len());
+    let labels = ["train_cat", "test_cat", "test_cat", "stranger"];
+    let labelled: Vec<(String, wbumi::motion::Motion)> = motions
+        .iter()
+        .cycle()
+        .take(8)
+        .zip(labels.iter().cycle())
+        .map(|(m, c)| (c.to_string(), m.clone()))
+        .collect();
+    let manifest =
+        serde_json::json!({"splits": {"train_cat": "train", "test_cat": "test", "other": "test"}});
+    let splits = checkpoint_splits(&manifest).unwrap();
+    assert!(checkpoint_splits(&serde_json::json!({})).is_none());
+
+    let all = split_clips(&model, &labelled, &splits, "test", 100, 2.0);
+    assert_eq!(all.categories, ["other", "test_cat"]);
+    assert_eq!(all.unknown, ["stranger"]);
+    assert_eq!(all.clips.len(), 4, "the 4 test_cat clips");
+    for (k, m) in all
+        .clips
+        .iter()
+        .zip(labelled.iter().filter(|(c, _)| c == "test_cat"))
+    {
+        let n = ((2.0 * m.1.fps) as usize).min(m.1.len());
+        assert_eq!(k.frames.len(), n);
+        assert_eq!(k.frames[0].q, m.1.frame(0).q);
+    }
+    let two = split_clips(&model, &labelled, &splits, "test", 2, 2.0);
+    assert_eq!(two.clips.len(), 2);
+    // spread: the first and the third of the four test clips
+    let test: Vec<&wbumi::motion::Motion> = labelled
+        .iter()
+        .filter(|(c, _)| c == "test_cat")
+        .map(|(_, m)| m)
+        .collect();
+    assert_eq!(two.clips[1].frames[0].q, test[2].frame(0).q);
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -441,3 +441,84 @@ pub fn reference_foot_velocity(model: &RobotModel, clips: &[ClipKinematics], fps
     }
     s / n.max(1) as f64
 }
+
+/// The conditions of the offline table, in its row order: (label, look-ahead given, the
+/// oracle inputs).
+pub const CONDITIONS: [(&str, bool, OracleMode); 4] = [
+    ("w/o look-ahead", false, OracleMode::None),
+    ("full", true, OracleMode::None),
+    ("EE+root (oracle)", true, OracleMode::Root),
+    ("EE+root+feet (oracle)", true, OracleMode::RootFeet),
+];
+
+/// The clips of one split of a checkpoint, ready for [`evaluate`].
+#[derive(Default)]
+pub struct SplitClips {
+    /// Their kinematics, each cut to the time asked for.
+    pub clips: Vec<ClipKinematics>,
+    /// The split's categories (as the checkpoint's manifest assigns them).
+    pub categories: Vec<String>,
+    /// Categories of the clips given that the checkpoint was not trained with (left out).
+    pub unknown: Vec<String>,
+}
+
+/// The category → split table of a checkpoint's `manifest.json` (`splits`), so that
+/// held-out categories stay held out whatever clips are given.
+pub fn checkpoint_splits(
+    manifest: &serde_json::Value,
+) -> Option<std::collections::BTreeMap<String, String>> {
+    Some(
+        manifest["splits"]
+            .as_object()?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_str().unwrap_or("").to_string()))
+            .collect(),
+    )
+}
+
+/// The labelled `clips` (category, motion) of `split` under `splits`: at most `max_clips`,
+/// spread evenly over those in the split, each cut to its first `max_seconds`; clips whose
+/// kinematics cannot be computed are left out.
+pub fn split_clips(
+    model: &RobotModel,
+    clips: &[(String, crate::motion::Motion)],
+    splits: &std::collections::BTreeMap<String, String>,
+    split: &str,
+    max_clips: usize,
+    max_seconds: f64,
+) -> SplitClips {
+    let unknown: std::collections::BTreeSet<&str> = clips
+        .iter()
+        .filter(|(c, _)| !splits.contains_key(c))
+        .map(|(c, _)| c.as_str())
+        .collect();
+    let chosen: Vec<&crate::motion::Motion> = clips
+        .iter()
+        .filter(|(c, _)| splits.get(c).is_some_and(|s| s == split))
+        .map(|(_, m)| m)
+        .collect();
+    let step = (chosen.len() as f64 / max_clips.max(1) as f64).max(1.0);
+    let mut kin = Vec::new();
+    let mut i = 0.0;
+    while (i as usize) < chosen.len() && kin.len() < max_clips {
+        let m = chosen[i as usize];
+        let n = ((max_seconds * m.fps) as usize).min(m.len());
+        let mut cut = m.clone();
+        cut.root_pos.truncate(n);
+        cut.root_quat.truncate(n);
+        cut.joint_pos.truncate(n);
+        if let Some(k) = crate::generator::wbumi::data::clip_kinematics(model, &cut) {
+            kin.push(k);
+        }
+        i += step;
+    }
+    SplitClips {
+        clips: kin,
+        categories: splits
+            .iter()
+            .filter(|(_, s)| *s == split)
+            .map(|(c, _)| c.clone())
+            .collect(),
+        unknown: unknown.into_iter().map(str::to_string).collect(),
+    }
+}

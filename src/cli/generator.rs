@@ -254,51 +254,17 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
             .into_iter()
             .map(|c| (c.category, c.motion))
             .collect();
-    // the split the checkpoint was trained with (its manifest), so that held-out
-    // categories stay held out whatever clips are given
     let manifest: serde_json::Value =
         wbumi::generator::wbumi::train::read_json(&dir.join("manifest.json"))?;
-    let splits: std::collections::BTreeMap<String, String> = manifest["splits"]
-        .as_object()
-        .context("manifest.json has no splits")?
-        .iter()
-        .map(|(k, v)| (k.clone(), v.as_str().unwrap_or("").to_string()))
-        .collect();
-    let unknown: std::collections::BTreeSet<&str> = clips
-        .iter()
-        .filter(|(c, _)| !splits.contains_key(c))
-        .map(|(c, _)| c.as_str())
-        .collect();
-    if !unknown.is_empty() {
+    let splits = offline::checkpoint_splits(&manifest).context("manifest.json has no splits")?;
+    let chosen = offline::split_clips(&model, &clips, &splits, &split, max_clips, max_seconds);
+    if !chosen.unknown.is_empty() {
         eprintln!(
-            "offline: categories the checkpoint was not trained with are left out: {unknown:?}"
+            "offline: categories the checkpoint was not trained with are left out: {:?}",
+            chosen.unknown
         );
     }
-    let chosen: Vec<&wbumi::motion::Motion> = clips
-        .iter()
-        .filter(|(c, _)| splits.get(c).is_some_and(|s| *s == split))
-        .map(|(_, m)| m)
-        .collect();
-    let step = (chosen.len() as f64 / max_clips.max(1) as f64).max(1.0);
-    let mut kin = Vec::new();
-    let mut i = 0.0;
-    while (i as usize) < chosen.len() && kin.len() < max_clips {
-        let m = chosen[i as usize];
-        let n = ((max_seconds * m.fps) as usize).min(m.len());
-        let mut cut = m.clone();
-        cut.root_pos.truncate(n);
-        cut.root_quat.truncate(n);
-        cut.joint_pos.truncate(n);
-        if let Some(k) = wd::clip_kinematics(&model, &cut) {
-            kin.push(k);
-        }
-        i += step;
-    }
-    let held: Vec<&str> = splits
-        .iter()
-        .filter(|(_, s)| **s == split)
-        .map(|(c, _)| c.as_str())
-        .collect();
+    let (kin, held) = (chosen.clips, chosen.categories);
     eprintln!(
         "offline: {} clips of the {split} split (categories {:?}), up to {max_seconds} s each",
         kin.len(),
@@ -318,12 +284,7 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         }
     };
     for &p in &protocol {
-        for (cond, la, mode) in [
-            ("w/o look-ahead", false, OracleMode::None),
-            ("full", true, OracleMode::None),
-            ("EE+root (oracle)", true, OracleMode::Root),
-            ("EE+root+feet (oracle)", true, OracleMode::RootFeet),
-        ] {
+        for (cond, la, mode) in offline::CONDITIONS {
             let g = WbumiGenerator::load(&dir, &model, la)?;
             if mode != OracleMode::None && !g.has_oracle_inputs() {
                 eprintln!("  {cond}: the checkpoint has no oracle inputs; left out");
