@@ -183,3 +183,46 @@ fn a_split_takes_its_own_categories_spread_and_cut() {
     assert_eq!(two.clips[1].frames[0].q, test[2].frame(0).q);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A training set keeps each category in one split, and its manifest counts what it holds.
+#[test]
+fn a_training_set_splits_by_category_and_says_so() {
+    use wbumi::generator::wbumi::data::{load_labelled_clips, SplitWindows};
+    let (model, table) = load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!("wbumi-train-set-{}", std::process::id()));
+    Synthesizer::new(&model, &table)
+        .unwrap()
+        .run(
+            &SynthOptions {
+                hours: 0.01,
+                seed: 7,
+            },
+            &dir,
+            |_| {},
+        )
+        .unwrap();
+    let clips = load_labelled_clips(std::slice::from_ref(&dir), 30.0, &mut |f, e| {
+        panic!("{}: {e}", f.display())
+    });
+    let set = SplitWindows::of(&model, &clips, 8);
+    let n = |s: &str| set.manifest["windows"][s].as_u64().unwrap() as usize;
+    assert_eq!(
+        (n("train"), n("val"), n("test")),
+        (set.train.len(), set.val.len(), set.test.len())
+    );
+    assert!(!set.train.is_empty());
+    let listed: usize = set.manifest["clips"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["windows"].as_u64().unwrap() as usize)
+        .sum();
+    assert_eq!(listed, set.train.len() + set.val.len() + set.test.len());
+    let train_clips = set.train_clips(&clips);
+    let in_train = clips
+        .iter()
+        .filter(|c| set.splits[&c.category] == "train")
+        .count();
+    assert_eq!(train_clips.len(), in_train);
+    std::fs::remove_dir_all(&dir).ok();
+}

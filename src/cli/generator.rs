@@ -502,49 +502,27 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
     let mut config = DitConfig::named(&config)
         .with_context(|| format!("--config: unknown \"{config}\" (small, paper)"))?;
     config.oracle = !no_oracle;
-    let mut windows: Vec<(wd::Window, String)> = Vec::new();
-    let mut manifest = Vec::new();
     let clips = wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
         eprintln!("skipping {}: {e}", f.display())
     });
-    for c in &clips {
-        let w = wd::clip_windows(&model, &c.motion, &c.category, stride);
-        manifest.push(serde_json::json!({"file": c.file.display().to_string(), "category": c.category, "frames_30hz": c.motion.len(), "windows": w.len()}));
-        windows.extend(w.into_iter().map(|w| (w, c.category.clone())));
-    }
-    let cats: Vec<String> = windows.iter().map(|(_, c)| c.clone()).collect();
-    let splits = wd::category_splits(&cats);
-    let pick = |s: &str| -> Vec<wd::Window> {
-        windows
-            .iter()
-            .filter(|(_, c)| splits[c] == s)
-            .map(|(w, _)| w.clone())
-            .collect()
-    };
-    let (train, val, test) = (pick("train"), pick("val"), pick("test"));
+    let set = wd::SplitWindows::of(&model, &clips, stride);
+    let (train, val, test) = (&set.train, &set.val, &set.test);
     eprintln!(
         "{} windows: train {}, val {}, test {}; splits {:?}",
-        windows.len(),
+        train.len() + val.len() + test.len(),
         train.len(),
         val.len(),
         test.len(),
-        splits
+        set.splits
     );
     std::fs::create_dir_all(&out)?;
-    let man = serde_json::json!({"clips": manifest, "splits": splits, "windows": {"train": train.len(), "val": val.len(), "test": test.len()}, "stride": stride});
     wbumi::motion::write_atomic(
         &out.join("manifest.json"),
-        &serde_json::to_vec_pretty(&man)?,
+        &serde_json::to_vec_pretty(&set.manifest)?,
     )?;
     // primitive pairs from the training categories' clips only
-    let pairs = (pair_share > 0.0).then(|| {
-        let train_clips: Vec<&wbumi::motion::Motion> = clips
-            .iter()
-            .filter(|c| splits.get(&c.category).copied() == Some("train"))
-            .map(|c| &c.motion)
-            .collect();
-        wd::PairData::new(&model, &train_clips, stride)
-    });
+    let pairs =
+        (pair_share > 0.0).then(|| wd::PairData::new(&model, &set.train_clips(&clips), stride));
     if let Some(p) = &pairs {
         eprintln!(
             "{} primitive pairs for the generated-history windows",
@@ -571,9 +549,9 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
         init_from: init.as_ref().map(|d| d.display().to_string()),
         ..Default::default()
     };
-    let set = wt::TrainSet {
-        train: &train,
-        val: &val,
+    let train_set = wt::TrainSet {
+        train,
+        val,
         pairs: pairs.as_ref(),
     };
     let bar = indicatif::ProgressBar::new(steps as u64);
@@ -584,7 +562,7 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
         .expect("template"),
     );
     let clock = std::time::Instant::now();
-    let c = wt::train(&model, &set, &opts, &out, resume, &mut |r| {
+    let c = wt::train(&model, &train_set, &opts, &out, resume, &mut |r| {
         bar.set_position((r.step + 1).saturating_sub(init_steps) as u64);
         bar.set_message(format!(
             "loss {:.4} fm {:.4} val {}",

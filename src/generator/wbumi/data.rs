@@ -574,6 +574,61 @@ pub fn load_labelled_clips(
     out
 }
 
+/// A training set: every clip's windows, split by category (`category_splits`), with the
+/// manifest a checkpoint keeps (clips, splits, window counts, stride).
+pub struct SplitWindows {
+    /// Training windows.
+    pub train: Vec<Window>,
+    /// Validation windows.
+    pub val: Vec<Window>,
+    /// Test windows.
+    pub test: Vec<Window>,
+    /// Category → split.
+    pub splits: BTreeMap<String, &'static str>,
+    /// The checkpoint's `manifest.json`.
+    pub manifest: serde_json::Value,
+}
+
+impl SplitWindows {
+    /// The windows of `clips` every `stride` frames, split by their categories.
+    pub fn of(model: &RobotModel, clips: &[LabelledClip], stride: usize) -> Self {
+        let mut windows: Vec<(Window, String)> = Vec::new();
+        let mut listed = Vec::new();
+        for c in clips {
+            let w = clip_windows(model, &c.motion, &c.category, stride);
+            listed.push(serde_json::json!({"file": c.file.display().to_string(), "category": c.category, "frames_30hz": c.motion.len(), "windows": w.len()}));
+            windows.extend(w.into_iter().map(|w| (w, c.category.clone())));
+        }
+        let cats: Vec<String> = windows.iter().map(|(_, c)| c.clone()).collect();
+        let splits = category_splits(&cats);
+        let pick = |s: &str| -> Vec<Window> {
+            windows
+                .iter()
+                .filter(|(_, c)| splits[c] == s)
+                .map(|(w, _)| w.clone())
+                .collect()
+        };
+        let (train, val, test) = (pick("train"), pick("val"), pick("test"));
+        let manifest = serde_json::json!({"clips": listed, "splits": splits, "windows": {"train": train.len(), "val": val.len(), "test": test.len()}, "stride": stride});
+        Self {
+            train,
+            val,
+            test,
+            splits,
+            manifest,
+        }
+    }
+
+    /// The clips of the training categories.
+    pub fn train_clips<'a>(&self, clips: &'a [LabelledClip]) -> Vec<&'a Motion> {
+        clips
+            .iter()
+            .filter(|c| self.splits.get(&c.category).copied() == Some("train"))
+            .map(|c| &c.motion)
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
