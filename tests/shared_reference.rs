@@ -313,3 +313,98 @@ fn a_calm_clip_asks_the_ground_for_nothing_impossible_a_karate_clip_does_at_once
     assert!(karate.zmp_outside_max_m > 0.5);
     assert!(karate.first_spin_s.is_some());
 }
+
+/// A real clip written in BeyondMimic's / mjlab's npz layout (joints (T, 29) in their own
+/// order, the root in `body_pos_w` / `body_quat_w`) reads back as the clip and replays in
+/// physics exactly as the CSV it came from.
+#[test]
+fn a_beyondmimic_layout_clip_reads_and_replays_as_its_csv() {
+    use wbumi::motion::npy::{NpyArray, NpyData};
+    use wbumi::robot::G1_JOINT_NAMES;
+    let Some(s) = shared() else { return };
+    let csv = read_motion(
+        &s.join("data/g1_moves/dance/B_DadDance/B_DadDance.csv"),
+        Some(60.0),
+    )
+    .unwrap();
+    let n = csv.len() as u64;
+    // the file's joint order: the G1's, left and right sides swapped in blocks
+    let mut order: Vec<usize> = (0..29).collect();
+    order.rotate_left(6);
+    let names: Vec<String> = order
+        .iter()
+        .map(|&d| G1_JOINT_NAMES[d].to_string())
+        .collect();
+    let strings = |v: Vec<String>| NpyArray {
+        shape: vec![v.len() as u64],
+        data: NpyData::Str {
+            width: v.iter().map(|s| s.len() as u64).max().unwrap(),
+            values: v,
+        },
+    };
+    let mut jp = Vec::new();
+    let (mut pos, mut quat) = (Vec::new(), Vec::new());
+    for k in 0..csv.len() {
+        jp.extend(order.iter().map(|&d| csv.joint_pos[k][d]));
+        // body 0 a marker, body 1 the pelvis
+        let (p, q) = (csv.root_pos[k], csv.root_quat[k]);
+        pos.extend([0.0, 0.0, 0.0, p.x, p.y, p.z]);
+        quat.extend([1.0, 0.0, 0.0, 0.0, q.w, q.i, q.j, q.k]);
+    }
+    let mut arrays = std::collections::BTreeMap::new();
+    arrays.insert("fps".to_string(), NpyArray::f64(vec![1], vec![csv.fps]));
+    arrays.insert("joint_pos".to_string(), NpyArray::f64(vec![n, 29], jp));
+    arrays.insert("body_pos_w".to_string(), NpyArray::f64(vec![n, 2, 3], pos));
+    arrays.insert(
+        "body_quat_w".to_string(),
+        NpyArray::f64(vec![n, 2, 4], quat),
+    );
+    arrays.insert("joint_names".to_string(), strings(names));
+    arrays.insert(
+        "body_names".to_string(),
+        strings(vec!["marker".into(), "pelvis".into()]),
+    );
+    let dir = std::env::temp_dir().join(format!("wbumi-bm-{}", std::process::id()));
+    let path = dir.join("B_DadDance.npz");
+    npz::write_arrays(&path, &arrays).unwrap();
+    let bm = read_motion(&path, None).unwrap();
+    assert_eq!(bm.fps, csv.fps);
+    assert_eq!(bm.joint_pos, csv.joint_pos, "joints");
+    assert_eq!(bm.root_pos, csv.root_pos, "root position");
+    assert_eq!(bm.root_quat, csv.root_quat, "root orientation");
+    // the body arrays travel on as extras; the joint names were consumed
+    assert!(bm.extras.contains_key("body_pos_w") && !bm.extras.contains_key("joint_names"));
+
+    let (model, table) = load_g1().unwrap();
+    let sim = wbumi::sim::SimConfig::accurate();
+    // the whole 3 s, fall or not (PD alone falls on this dance): the two runs must agree
+    let opts = wbumi::deploy::episode::EpisodeOptions {
+        seconds: 3.0,
+        stop_at_fall: false,
+        ..Default::default()
+    };
+    let run = |m: &Motion| {
+        let mut tracker = wbumi::trackers::make_tracker(
+            wbumi::trackers::TrackerKind::Pd,
+            &model,
+            &table,
+            wbumi::control::GravityFeedForward::Stance,
+            1.0 / opts.control_hz,
+        )
+        .unwrap();
+        let (e, _) =
+            wbumi::deploy::episode::replay(&model, &table, &sim, tracker.as_mut(), m, &opts)
+                .unwrap();
+        (
+            e.seconds,
+            e.pelvis_height_min_m,
+            e.max_tilt_deg,
+            e.joint_rms_rad,
+            e.fell,
+        )
+    };
+    let (a, b) = (run(&csv), run(&bm));
+    assert_eq!(a, b);
+    assert!(a.0 > 2.9, "{a:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
