@@ -110,6 +110,18 @@ fn take_f64(
     Ok(Some((arr.shape, v)))
 }
 
+/// `q` when it is a unit quaternion; else what is wrong with frame `k`'s `what`.
+fn unit_root_quaternion(
+    q: Quaternion<f64>,
+    k: usize,
+    what: &str,
+) -> Result<Quaternion<f64>, String> {
+    if (q.norm() - 1.0).abs() > super::QUAT_NORM_TOL {
+        return Err(format!("frame {k}: {what} has norm {}", q.norm()));
+    }
+    Ok(q)
+}
+
 /// A clip's root positions, root orientations (wxyz) and joints (Unitree order).
 type RootAndJoints = (Vec<Vector3<f64>>, Vec<Quaternion<f64>>, Vec<[f64; G1_DOF]>);
 
@@ -157,16 +169,10 @@ fn root_in_joints_layout(
         let r = &jp[k * 36..(k + 1) * 36];
         out.0.push(Vector3::new(r[0], r[1], r[2]));
         let q = Quaternion::new(r[3], r[4], r[5], r[6]);
-        if (q.norm() - 1.0).abs() > super::QUAT_NORM_TOL {
-            return Err(field(
-                "joint_pos",
-                format!(
-                    "frame {k}: root quaternion (wxyz, columns 3-6) has norm {}",
-                    q.norm()
-                ),
-            ));
-        }
-        out.1.push(q);
+        out.1.push(
+            unit_root_quaternion(q, k, "root quaternion (wxyz, columns 3-6)")
+                .map_err(|m| field("joint_pos", m))?,
+        );
         let mut j = [0.0; G1_DOF];
         j.copy_from_slice(&r[7..]);
         out.2.push(j);
@@ -286,16 +292,10 @@ fn body_root_layout(
             quat[4 * k + 2],
             quat[4 * k + 3],
         );
-        if (q.norm() - 1.0).abs() > super::QUAT_NORM_TOL {
-            return Err(field(
-                "body_quat_w",
-                format!(
-                    "frame {k}: the root's quaternion (wxyz) has norm {}",
-                    q.norm()
-                ),
-            ));
-        }
-        out.1.push(q);
+        out.1.push(
+            unit_root_quaternion(q, k, "the root's quaternion (wxyz)")
+                .map_err(|m| field("body_quat_w", m))?,
+        );
         let mut j = [0.0; G1_DOF];
         for (c, &d) in order.iter().enumerate() {
             j[d] = jp[k * G1_DOF + c];
