@@ -29,6 +29,8 @@ enum Cmd {
     Rollout(cli::simulate::RolloutArgs),
     /// Run a benchmark suite (trackers x scenarios x variants x rollouts) and write results/<suite>/.
     Bench(cli::bench::BenchArgs),
+    /// Join the result folders of a suite's shards (`bench --shard K/N`) into the suite's result.
+    Merge(cli::bench::MergeArgs),
     /// Compare two bench summaries (summary.json, or their folders): per-cell deltas, regressions flagged.
     Compare(cli::bench::CompareArgs),
     /// The paper's offline table: autoregressive generation on held-out categories.
@@ -86,6 +88,7 @@ fn main() -> Result<()> {
         Cmd::Rollout(args) => cli::simulate::rollout(args)?,
         Cmd::Bench(args) => cli::bench::bench(args)?,
         Cmd::Compare(args) => cli::bench::compare(args)?,
+        Cmd::Merge(args) => cli::bench::merge(args)?,
         Cmd::Fid(args) => cli::generator::fid(args)?,
         Cmd::Offline(args) => cli::generator::offline(args)?,
         Cmd::BenchGenerator(args) => cli::generator::bench_generator(args)?,

@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 
-use wbumi::bench::suite::{self as bs, Delta, SuiteSpec};
+use wbumi::bench::suite::{
+    self as bs, Delta, Journal, JournalHeader, JournalState, Shard, SuitePlan, SuiteSpec,
+    JOURNAL_FILE,
+};
 use wbumi::deploy::{RolloutResult, RolloutSetup, RolloutTick};
 use wbumi::robot::{ActuatorTable, RobotModel};
 use wbumi::sim::SimConfig;
@@ -32,6 +35,15 @@ pub struct BenchArgs {
     /// Output folder (default: results/<suite>).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Run only the K-th of N slices of the suite's rollouts (rollout j belongs to slice
+    /// j mod N + 1) and journal them in the output folder; `wbumi merge` joins the N
+    /// folders into the suite's result.
+    #[arg(long, value_name = "K/N")]
+    shard: Option<Shard>,
+    /// Continue the run (or shard) journaled in DIR: the rollouts it recorded are kept, the
+    /// rest run; its suite, overrides and slice come from the journal.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["suite", "rollouts", "variants", "trackers", "out", "shard", "balance_gains", "latency"])]
+    resume: Option<PathBuf>,
     /// Compare against this summary.json and fail on regressions beyond the suite's tolerance.
     #[arg(long)]
     baseline: Option<PathBuf>,
@@ -51,6 +63,20 @@ pub struct BenchArgs {
     latency: Option<bs::Latency>,
 }
 
+/// `wbumi merge`.
+#[derive(clap::Args)]
+pub struct MergeArgs {
+    /// The shards' output folders (each holds its journal.jsonl), every slice once.
+    #[arg(required = true)]
+    shards: Vec<PathBuf>,
+    /// Output folder (default: results/<suite>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Compare against this summary.json and fail on regressions beyond the suite's tolerance.
+    #[arg(long)]
+    baseline: Option<PathBuf>,
+}
+
 /// `wbumi compare`.
 #[derive(clap::Args)]
 pub struct CompareArgs {
@@ -65,12 +91,14 @@ pub struct CompareArgs {
     paired: Vec<String>,
 }
 
-/// Runs `wbumi bench`.
-pub fn bench(args: BenchArgs) -> Result<()> {
-    let (model, table) = super::load_default()?;
+/// The suite of `wbumi bench`'s arguments, overrides applied and checked, and the files it
+/// was read from.
+fn resolved_suite(args: &BenchArgs) -> Result<(SuiteSpec, Vec<PathBuf>)> {
     let mut spec = SuiteSpec::find(&args.suite)?;
+    let mut files = vec![SuiteSpec::file_of(&args.suite)];
     if let Some(path) = &args.balance_gains {
         spec.balance_gains = Some(super::read_balance_gains(path)?);
+        files.push(path.clone());
     }
     if let Some(n) = args.rollouts {
         spec.rollouts = n;
@@ -91,20 +119,83 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             args.suite
         )
     })?;
-    let dir = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("results").join(&spec.name));
-    let total = spec.trackers.len() * spec.scenarios.len() * spec.variants.len() * spec.rollouts;
+    Ok((spec, files))
+}
+
+/// A new run's journal in `dir`, refusing to overwrite one that is not finished.
+fn start_journal(dir: &Path, header: JournalHeader) -> Result<(Journal, JournalState)> {
+    if dir.join(JOURNAL_FILE).exists() {
+        let unfinished = match JournalState::read(dir) {
+            Ok(old) => (!old.missing().is_empty()).then(|| {
+                format!(
+                    "{} of its slice's rollouts not run yet",
+                    old.missing().len()
+                )
+            }),
+            Err(e) => Some(format!("unreadable: {e}")),
+        };
+        if let Some(why) = unfinished {
+            bail!(
+                "{} holds an unfinished run ({why}): continue it with `wbumi bench --resume {}`, or remove the journal to start afresh",
+                dir.join(JOURNAL_FILE).display(),
+                dir.display()
+            );
+        }
+    }
+    let journal = Journal::create(dir, &header)?;
+    Ok((journal, JournalState::new(dir, header)))
+}
+
+/// Runs `wbumi bench`.
+pub fn bench(args: BenchArgs) -> Result<()> {
+    let (model, table) = super::load_default()?;
+    let (plan, state, journal, dir) = if let Some(dir) = &args.resume {
+        let state = JournalState::read(dir)?;
+        let plan = SuitePlan::new(&state.header.suite, &state.header.suite_files)?;
+        state.header.check_plan(&plan, &state.file)?;
+        let journal = Journal::reopen(&state)?;
+        eprintln!(
+            "resuming {} (slice {}): {} rollouts recorded, {} to run",
+            dir.display(),
+            state.header.shard,
+            state.records.len(),
+            state.missing().len()
+        );
+        (plan, state, journal, dir.clone())
+    } else {
+        if args.shard.is_some_and(|s| s.count > 1)
+            && (args.baseline.is_some() || args.record_worst > 0)
+        {
+            bail!("--baseline and --record-worst apply to the whole suite: give them to `wbumi merge` (baseline) or a whole run, not to one shard");
+        }
+        let (spec, files) = resolved_suite(&args)?;
+        let plan = SuitePlan::new(&spec, &files)?;
+        let dir = args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("results").join(&spec.name));
+        let header = JournalHeader::new(&plan, &files, args.shard.unwrap_or(Shard::WHOLE));
+        let (journal, state) = start_journal(&dir, header)?;
+        (plan, state, journal, dir)
+    };
+    let spec = &plan.spec;
+    let shard = state.header.shard;
+    let todo = state.missing().len();
     eprintln!(
-        "bench {}: {} trackers x {} scenarios x {} variants x {} rollouts = {total} rollouts",
+        "bench {}: {} trackers x {} scenarios x {} variants x {} rollouts = {} rollouts{}",
         spec.name,
         spec.trackers.len(),
         spec.scenarios.len(),
         spec.variants.len(),
-        spec.rollouts
+        spec.rollouts,
+        plan.job_count(),
+        if shard == Shard::WHOLE {
+            String::new()
+        } else {
+            format!("; slice {shard}: {todo} of them")
+        }
     );
-    let bar = indicatif::ProgressBar::new(total as u64);
+    let bar = indicatif::ProgressBar::new(todo as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "{bar:40} {pos}/{len} rollouts, {elapsed} elapsed, ETA {eta}",
@@ -112,26 +203,75 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         .expect("template"),
     );
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let mut run = bs::run_suite(&spec, &model, &table, args.threads, &|d, n| {
-        bar.set_position(d as u64);
-        if !tty && (d * 10 / n) != ((d - 1) * 10 / n) {
-            eprintln!("  {d}/{n} rollouts");
-        }
-    })?;
-    if let Some(p) = run.summary.provenance.as_mut() {
-        p.add_file(&SuiteSpec::file_of(&args.suite));
-        if let Some(g) = &args.balance_gains {
-            p.add_file(g);
-        }
-    }
+    let (records, segments) = bs::run_slice(
+        &plan,
+        state,
+        &journal,
+        &model,
+        &table,
+        args.threads,
+        &|d, n| {
+            bar.set_position(d as u64);
+            if !tty && (d * 10 / n) != ((d - 1) * 10 / n) {
+                eprintln!("  {d}/{n} rollouts");
+            }
+        },
+    )?;
     bar.finish_and_clear();
-    for p in bs::write_results(&dir, &run)? {
+    if shard.count > 1 {
+        println!(
+            "slice {shard}: {} rollouts recorded in {}; join the {} slices with `wbumi merge`",
+            records.len(),
+            dir.join(JOURNAL_FILE).display(),
+            shard.count
+        );
+        return Ok(());
+    }
+    let run = plan.finish(records, segments)?;
+    write_and_report(&run, &dir, args.baseline.as_deref())?;
+    if args.record_worst > 0 {
+        record_worst_rollouts(
+            &model,
+            &table,
+            spec,
+            &run.rollouts,
+            args.record_worst,
+            &dir.join("recordings"),
+        )?;
+    }
+    Ok(())
+}
+
+/// Runs `wbumi merge`.
+pub fn merge(args: MergeArgs) -> Result<()> {
+    let (header, records, segments) = bs::merge_journals(&args.shards)?;
+    let plan = SuitePlan::new(&header.suite, &header.suite_files)?;
+    header.check_plan(&plan, Path::new("merge (this checkout)"))?;
+    let dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&header.suite.name));
+    eprintln!(
+        "merge {}: {} slices, {} rollouts",
+        header.suite.name,
+        header.shard.count,
+        records.len()
+    );
+    let run = plan.finish(records, segments)?;
+    write_and_report(&run, &dir, args.baseline.as_deref())
+}
+
+/// Writes a finished run's files into `dir`, prints its cells and, with a baseline, gates it.
+fn write_and_report(run: &bs::SuiteRun, dir: &Path, baseline: Option<&Path>) -> Result<()> {
+    for p in bs::write_results(dir, run)? {
         println!("wrote {}", p.display());
     }
+    let total = run.rollouts.len();
     println!(
-        "{total} rollouts in {:.1} s on {} threads: {:.2} rollouts/s, {:.1} simulated s per wall s",
+        "{total} rollouts in {:.1} s on {} threads ({} segments): {:.2} rollouts/s, {:.1} simulated s per wall s",
         run.timing.wall_s,
         run.timing.threads,
+        run.timing.segments.len(),
         run.timing.rollouts_per_s,
         run.timing.sim_s_per_wall_s
     );
@@ -151,20 +291,10 @@ pub fn bench(args: BenchArgs) -> Result<()> {
             ee
         );
     }
-    if args.record_worst > 0 {
-        record_worst_rollouts(
-            &model,
-            &table,
-            &spec,
-            &run.rollouts,
-            args.record_worst,
-            &dir.join("recordings"),
-        )?;
-    }
-    if let Some(b) = &args.baseline {
+    if let Some(b) = baseline {
         let base = bs::read_summary(b)?;
         print_provenance_differences(&base, &run.summary);
-        let deltas = bs::compare(&base, &run.summary, &spec.tolerance);
+        let deltas = bs::compare(&base, &run.summary, &run.summary.suite.tolerance);
         print_deltas(&deltas);
         let n = deltas.iter().filter(|d| d.regression).count();
         if n > 0 {
