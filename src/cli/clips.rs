@@ -155,17 +155,17 @@ pub fn check_references(args: CheckReferencesArgs) -> Result<()> {
     }
     files.sort();
     let opts = DemandOptions::default();
-    let rows: Vec<_> = files
+    let clips = read_clips_at_speed(&files, fps, speed)?;
+    let rows: Vec<_> = clips
         .par_iter()
-        .filter_map(|f| {
-            let clip = read_clip_at_speed(f, fps, speed)?;
+        .map(|clip| {
             let demand = episode::replay_reference_demand(
                 &model,
                 &clip,
                 seconds.unwrap_or(f64::INFINITY),
                 &opts,
             );
-            Some((clip.name.clone(), demand))
+            (clip.name.clone(), demand)
         })
         .collect();
     if !json {
@@ -275,12 +275,10 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
     // (tracker index, clip name, seconds of clip, summary) per tracker of one clip, and
     // when the clip's reference first asks the ground for what it cannot give
     type ClipRuns = (Vec<(usize, String, f64, EpisodeSummary)>, Option<f64>);
-    let rows: Vec<Result<ClipRuns>> = files
+    let clips = read_clips_at_speed(&files, fps, speed)?;
+    let rows: Vec<Result<ClipRuns>> = clips
         .par_iter()
-        .map(|f| {
-            let Some(clip) = read_clip_at_speed(f, fps, speed) else {
-                return Ok((Vec::new(), None));
-            };
+        .map(|clip| {
             let opts = EpisodeOptions {
                 seconds: seconds.unwrap_or(f64::INFINITY),
                 ..Default::default()
@@ -295,12 +293,12 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
                     1.0 / opts.control_hz,
                     &gains,
                 )?;
-                let (s, _) = episode::replay(&model, &table, &cfg, tracker.as_mut(), &clip, &opts)?;
+                let (s, _) = episode::replay(&model, &table, &cfg, tracker.as_mut(), clip, &opts)?;
                 out.push((ti, clip.name.clone(), clip.duration().min(opts.seconds), s));
             }
             let demand = episode::replay_reference_demand(
                 &model,
-                &clip,
+                clip,
                 opts.seconds,
                 &DemandOptions::default(),
             );
@@ -356,7 +354,7 @@ pub fn bench_trackers(args: BenchTrackersArgs) -> Result<()> {
     if !json {
         println!(
             "fall rate over {} clips ({} physics):",
-            files.len(),
+            clips.len(),
             cfg.name
         );
         for (kind, tally) in trackers.iter().zip(&mut tallies) {

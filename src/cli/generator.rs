@@ -246,11 +246,11 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         json,
     } = args;
     use wbumi::bench::offline;
-    use wbumi::generator::wbumi::{data as wd, WbumiGenerator};
+    use wbumi::generator::wbumi::WbumiGenerator;
     let (model, _) = crate::cli::load_default()?;
     let dir = checkpoint.unwrap_or_else(wbumi::generator::wbumi::default_checkpoint_dir);
     let clips: Vec<(String, wbumi::motion::Motion)> =
-        wd::load_labelled_clips(&data, csv_fps, &mut |_, _| {})
+        load_clips_or_fail(&data, csv_fps)?
             .into_iter()
             .map(|c| (c.category, c.motion))
             .collect();
@@ -265,6 +265,12 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         );
     }
     let (kin, held) = (chosen.clips, chosen.categories);
+    if kin.is_empty() {
+        bail!(
+            "offline: no clip of the {split} split (categories {held:?}) among the {} clips read",
+            clips.len()
+        );
+    }
     eprintln!(
         "offline: {} clips of the {split} split (categories {:?}), up to {max_seconds} s each",
         kin.len(),
@@ -414,7 +420,6 @@ fn train_encoder(args: TrainEncoderArgs) -> Result<()> {
         seed,
         out,
     } = args;
-    use wbumi::generator::wbumi::data as wd;
     let held: std::collections::BTreeSet<String> = if all_categories {
         Default::default()
     } else {
@@ -432,9 +437,7 @@ fn train_encoder(args: TrainEncoderArgs) -> Result<()> {
     };
     let mut clips = Vec::new();
     let mut used = std::collections::BTreeMap::<String, usize>::new();
-    for c in wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
-        eprintln!("skipping {}: {e}", f.display())
-    }) {
+    for c in load_clips_or_fail(&data, csv_fps)? {
         if held.contains(&c.category) {
             continue;
         }
@@ -502,9 +505,7 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
     let mut config = DitConfig::named(&config)
         .with_context(|| format!("--config: unknown \"{config}\" (small, paper)"))?;
     config.oracle = !no_oracle;
-    let clips = wd::load_labelled_clips(&data, csv_fps, &mut |f, e| {
-        eprintln!("skipping {}: {e}", f.display())
-    });
+    let clips = load_clips_or_fail(&data, csv_fps)?;
     let set = wd::SplitWindows::of(&model, &clips, stride);
     let (train, val, test) = (&set.train, &set.val, &set.test);
     eprintln!(
@@ -640,4 +641,30 @@ pub fn data(command: DataCmd) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Every labelled clip under `data` (skipped files reported); fails, with each reason, when
+/// no clip could be read.
+fn load_clips_or_fail(
+    data: &[PathBuf],
+    csv_fps: f64,
+) -> Result<Vec<wbumi::generator::wbumi::data::LabelledClip>> {
+    let mut refused = Vec::new();
+    let clips =
+        wbumi::generator::wbumi::data::load_labelled_clips(data, csv_fps, &mut |f, e| {
+            let e = crate::cli::naming_file(f, &e);
+            eprintln!("skipping {e}");
+            refused.push(format!("  {e}"));
+        });
+    if clips.is_empty() {
+        if refused.is_empty() {
+            bail!("no motion clips (.csv or .npz) under {data:?}");
+        }
+        bail!(
+            "every one of the {} clips under {data:?} was refused:\n{}",
+            refused.len(),
+            refused.join("\n")
+        );
+    }
+    Ok(clips)
 }

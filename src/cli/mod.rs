@@ -96,6 +96,8 @@ pub fn collect_clips(p: &std::path::Path, out: &mut Vec<PathBuf>) -> Result<()> 
         }
     } else if matches!(p.extension().and_then(|e| e.to_str()), Some("csv" | "npz")) {
         out.push(p.to_path_buf());
+    } else if !p.exists() {
+        bail!("{}: no such file or folder", p.display());
     }
     Ok(())
 }
@@ -109,18 +111,49 @@ pub fn check_speed(speed: f64) -> Result<()> {
     }
 }
 
-/// Reads a clip for a command that goes over many (`fps` for files that do not store it),
-/// played at `speed`; a clip that cannot be read is reported and skipped.
-pub fn read_clip_at_speed(file: &Path, fps: f64, speed: f64) -> Option<wbumi::motion::Motion> {
-    match read_motion(file, Some(fps)) {
-        Ok(mut clip) => {
-            clip.fps *= speed;
-            Some(clip)
+/// Reads the clips of a command that goes over many (`fps` for files that do not store it),
+/// each played at `speed`: a clip that cannot be read is reported and skipped, and the
+/// command fails, with every reason, when no clip is left (or none was found).
+pub fn read_clips_at_speed(
+    files: &[PathBuf],
+    fps: f64,
+    speed: f64,
+) -> Result<Vec<wbumi::motion::Motion>> {
+    if files.is_empty() {
+        bail!("no motion clips (.csv or .npz) in the given --motion paths");
+    }
+    let mut clips = Vec::new();
+    let mut refused = Vec::new();
+    for file in files {
+        match read_motion(file, Some(fps)) {
+            Ok(mut clip) => {
+                clip.fps *= speed;
+                clips.push(clip);
+            }
+            Err(e) => {
+                let e = naming_file(file, &e.to_string());
+                eprintln!("skipped {e}");
+                refused.push(format!("  {e}"));
+            }
         }
-        Err(e) => {
-            eprintln!("skipped {}: {e}", file.display());
-            None
-        }
+    }
+    if clips.is_empty() {
+        bail!(
+            "every one of the {} clips was refused:\n{}",
+            files.len(),
+            refused.join("\n")
+        );
+    }
+    Ok(clips)
+}
+
+/// An error message that names `file` (most readers' errors already start with it).
+pub fn naming_file(file: &Path, message: &str) -> String {
+    let name = file.display().to_string();
+    if message.starts_with(&name) {
+        message.to_string()
+    } else {
+        format!("{name}: {message}")
     }
 }
 
