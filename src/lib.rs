@@ -11,6 +11,7 @@ pub mod bench;
 pub mod control;
 pub mod deploy;
 pub mod fid;
+pub mod files;
 pub mod generator;
 pub mod ik;
 pub mod interface;

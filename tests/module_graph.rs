@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 /// The library's top-level modules from the bottom up: a module uses only those before it
 /// (the README's layout says why each sits where it does).
 const LAYERS: &[&str] = &[
+    "files",
     "robot",
     "motion",
     "ik",

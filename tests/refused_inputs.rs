@@ -26,7 +26,10 @@ fn fails_naming(args: &[&str], dir: &Path, expect: &[&str]) {
         !out.status.success(),
         "{args:?} succeeded on refused inputs:\n{stdout}"
     );
-    assert!(!stdout.contains("0/0"), "{args:?} printed a summary of nothing:\n{stdout}");
+    assert!(
+        !stdout.contains("0/0"),
+        "{args:?} printed a summary of nothing:\n{stdout}"
+    );
     for e in expect {
         assert!(err.contains(e), "{args:?}: {e:?} not in:\n{err}");
     }
@@ -44,7 +47,15 @@ fn every_clip_refused_fails_with_each_reason() {
     fails_naming(&["check-references", "--motion"], &d, &each);
     fails_naming(&["offline", "--max-clips", "1", "--data"], &d, &each);
     fails_naming(
-        &["train", "generator", "--steps", "1", "--out", "/nonexistent/never-written", "--data"],
+        &[
+            "train",
+            "generator",
+            "--steps",
+            "1",
+            "--out",
+            "/nonexistent/never-written",
+            "--data",
+        ],
         &d,
         &each,
     );
@@ -61,6 +72,10 @@ fn a_missing_path_or_an_empty_folder_is_named() {
     );
     let empty = d.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
-    fails_naming(&["check-references", "--motion"], &empty, &["no motion clips"]);
+    fails_naming(
+        &["check-references", "--motion"],
+        &empty,
+        &["no motion clips"],
+    );
     let _ = std::fs::remove_dir_all(&d);
 }

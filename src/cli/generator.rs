@@ -249,11 +249,10 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
     use wbumi::generator::wbumi::WbumiGenerator;
     let (model, _) = crate::cli::load_default()?;
     let dir = checkpoint.unwrap_or_else(wbumi::generator::wbumi::default_checkpoint_dir);
-    let clips: Vec<(String, wbumi::motion::Motion)> =
-        load_clips_or_fail(&data, csv_fps)?
-            .into_iter()
-            .map(|c| (c.category, c.motion))
-            .collect();
+    let clips: Vec<(String, wbumi::motion::Motion)> = load_clips_or_fail(&data, csv_fps)?
+        .into_iter()
+        .map(|c| (c.category, c.motion))
+        .collect();
     let manifest: serde_json::Value =
         wbumi::generator::wbumi::train::read_json(&dir.join("manifest.json"))?;
     let splits = offline::checkpoint_splits(&manifest).context("manifest.json has no splits")?;
@@ -650,12 +649,11 @@ fn load_clips_or_fail(
     csv_fps: f64,
 ) -> Result<Vec<wbumi::generator::wbumi::data::LabelledClip>> {
     let mut refused = Vec::new();
-    let clips =
-        wbumi::generator::wbumi::data::load_labelled_clips(data, csv_fps, &mut |f, e| {
-            let e = crate::cli::naming_file(f, &e);
-            eprintln!("skipping {e}");
-            refused.push(format!("  {e}"));
-        });
+    let clips = wbumi::generator::wbumi::data::load_labelled_clips(data, csv_fps, &mut |f, e| {
+        let e = crate::cli::naming_file(f, &e);
+        eprintln!("skipping {e}");
+        refused.push(format!("  {e}"));
+    });
     if clips.is_empty() {
         if refused.is_empty() {
             bail!("no motion clips (.csv or .npz) under {data:?}");

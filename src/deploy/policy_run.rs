@@ -86,7 +86,7 @@ impl Schedule {
             file: path.display().to_string(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let text = crate::files::read_text(path).map_err(|e| err(e.to_string()))?;
         let s: Schedule = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
         for (i, seg) in s.segment.iter().enumerate() {
             if ![seg.at, seg.vx, seg.vy, seg.yaw_rate]

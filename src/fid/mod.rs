@@ -288,7 +288,7 @@ impl MotionEncoder {
     /// Loads `dir/{encoder.safetensors, config.json}`.
     pub fn load(dir: &Path) -> Result<Self, FidError> {
         let cfg = dir.join("config.json");
-        let text = std::fs::read_to_string(&cfg).map_err(|e| file_err(&cfg, e))?;
+        let text = crate::files::read_text(&cfg).map_err(|e| file_err(&cfg, e))?;
         let checkpoint: EncoderCheckpoint =
             serde_json::from_str(&text).map_err(|e| file_err(&cfg, e))?;
         if checkpoint.window != FID_WINDOW || checkpoint.latent != LATENT {
@@ -305,6 +305,14 @@ impl MotionEncoder {
         let model = MotionAutoencoder::new(vb)?;
         let w = dir.join("encoder.safetensors");
         varmap.load(&w).map_err(|e| file_err(&w, e))?;
+        if let Some(name) = crate::generator::wbumi::train::first_non_finite(&varmap)
+            .map_err(|e| file_err(&w, e))?
+        {
+            return Err(file_err(
+                &w,
+                format!("tensor {name}: holds a non-finite weight (NaN or infinite)"),
+            ));
+        }
         Ok(Self { model, checkpoint })
     }
 

@@ -17,7 +17,7 @@ const ROOT_R: [&str; 3] = ["root_rotateX", "root_rotateY", "root_rotateZ"];
 
 /// Reads a BONES-SEED G1 CSV at `fps` (120 for the dataset).
 pub fn read(path: &Path, fps: f64) -> Result<Motion, MotionError> {
-    let text = std::fs::read_to_string(path).map_err(|source| MotionError::Io {
+    let text = crate::files::read_text(path).map_err(|source| MotionError::Io {
         file: path.to_path_buf(),
         source,
     })?;

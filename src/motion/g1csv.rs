@@ -15,7 +15,7 @@ pub const COLUMNS: usize = 7 + G1_DOF;
 
 /// Reads a G1 CSV file at the given rate.
 pub fn read(path: &Path, fps: f64) -> Result<Motion, MotionError> {
-    let text = std::fs::read_to_string(path).map_err(|source| MotionError::Io {
+    let text = crate::files::read_text(path).map_err(|source| MotionError::Io {
         file: path.to_path_buf(),
         source,
     })?;

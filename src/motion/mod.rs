@@ -344,7 +344,7 @@ impl MotionFormat {
         match ext.as_str() {
             "npz" => Ok(Self::Npz),
             "csv" => {
-                let text = std::fs::read_to_string(path).map_err(|source| MotionError::Io {
+                let text = crate::files::read_text(path).map_err(|source| MotionError::Io {
                     file: path.to_path_buf(),
                     source,
                 })?;

@@ -56,7 +56,7 @@ pub struct Manifest {
 /// Reads `dir/manifest.toml`.
 pub fn read_manifest(dir: &Path) -> Result<Manifest, PolicyError> {
     let path = dir.join("manifest.toml");
-    let text = std::fs::read_to_string(&path).map_err(|e| PolicyError::Vendored {
+    let text = crate::files::read_text(&path).map_err(|e| PolicyError::Vendored {
         file: path.clone(),
         message: e.to_string(),
     })?;

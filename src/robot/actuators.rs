@@ -44,7 +44,7 @@ impl ActuatorTable {
             file: path.to_path_buf(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let text = crate::files::read_text(path).map_err(|e| err(e.to_string()))?;
         let file: TableFile = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
         let mut slots: Vec<Option<ActuatorSpec>> = vec![None; model.ndof()];
         for (i, spec) in file.joint.into_iter().enumerate() {

@@ -176,7 +176,7 @@ impl RobotModel {
     /// Loads a URDF file. Meshes are recorded as warnings, never errors.
     pub fn from_urdf_file(path: impl AsRef<Path>) -> Result<Self, RobotError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| RobotError::Parse {
+        let text = crate::files::read_text(path).map_err(|e| RobotError::Parse {
             file: path.to_path_buf(),
             message: e.to_string(),
         })?;
@@ -188,7 +188,10 @@ impl RobotModel {
         let file = source.as_ref().to_path_buf();
         let robot = urdf_rs::read_from_string(text).map_err(|e| RobotError::Parse {
             file: file.clone(),
-            message: e.to_string(),
+            message: match xml_error_place(text) {
+                Some(place) => format!("{e} ({place})"),
+                None => e.to_string(),
+            },
         })?;
         Self::from_urdf(&robot, file)
     }
@@ -237,4 +240,21 @@ impl RobotModel {
             .parent_joint
             .map(|j| self.joints[j].parent_link)
     }
+}
+
+/// Where the XML of `text` is first malformed (`line L, column C: why`), when it is.
+fn xml_error_place(text: &str) -> Option<String> {
+    use xml::common::Position;
+    for event in xml::reader::EventReader::new(text.as_bytes()) {
+        if let Err(e) = event {
+            let p = e.position();
+            return Some(format!(
+                "line {}, column {}: {}",
+                p.row + 1,
+                p.column + 1,
+                e.msg()
+            ));
+        }
+    }
+    None
 }

@@ -77,6 +77,22 @@ pub(super) fn pose(p: &urdf_rs::Pose) -> Isometry3<f64> {
     )
 }
 
+/// Whether every figure of a URDF pose is finite.
+fn finite_pose(p: &urdf_rs::Pose) -> bool {
+    p.xyz.0.iter().chain(p.rpy.0.iter()).all(|v| v.is_finite())
+}
+
+/// The sizes of a primitive shape, which must be finite and >= 0 (meshes have none).
+fn geometry_sizes(g: &urdf_rs::Geometry) -> Vec<f64> {
+    match g {
+        urdf_rs::Geometry::Box { size } => size.0.to_vec(),
+        urdf_rs::Geometry::Sphere { radius } => vec![*radius],
+        urdf_rs::Geometry::Cylinder { radius, length }
+        | urdf_rs::Geometry::Capsule { radius, length } => vec![*radius, *length],
+        urdf_rs::Geometry::Mesh { .. } => Vec::new(),
+    }
+}
+
 pub(super) fn geometry(g: &urdf_rs::Geometry) -> Geometry {
     match g {
         urdf_rs::Geometry::Box { size } => Geometry::Box {
@@ -230,6 +246,31 @@ pub(super) fn link_spec(
             return Err((
                 el(),
                 format!("<inertia> is not positive semi-definite (eigenvalues {eig:?})"),
+            ));
+        }
+    }
+    if !finite_pose(&l.inertial.origin) {
+        return Err((el(), "<inertial><origin> has a non-finite value".into()));
+    }
+    for (what, origin, g) in l
+        .collision
+        .iter()
+        .map(|c| ("collision", &c.origin, &c.geometry))
+        .chain(l.visual.iter().map(|v| ("visual", &v.origin, &v.geometry)))
+    {
+        if !finite_pose(origin) {
+            return Err((el(), format!("<{what}><origin> has a non-finite value")));
+        }
+        if geometry_sizes(g)
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return Err((
+                el(),
+                format!(
+                    "<{what}><geometry> sizes must be finite and >= 0, got {:?}",
+                    geometry_sizes(g)
+                ),
             ));
         }
     }

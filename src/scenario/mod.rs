@@ -62,7 +62,7 @@ pub fn scenario_dir() -> PathBuf {
 
 /// Reads and validates a scenario file.
 pub fn load_scenario(path: &Path) -> Result<Scenario, ScenarioError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+    let text = crate::files::read_text(path).map_err(|source| ScenarioError::Io {
         file: path.to_path_buf(),
         source,
     })?;

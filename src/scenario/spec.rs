@@ -655,7 +655,7 @@ impl Scenario {
 pub fn read_ee_trajectory(
     path: &Path,
 ) -> Result<[Vec<(f64, nalgebra::Isometry3<f64>)>; 2], ScenarioError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+    let text = crate::files::read_text(path).map_err(|source| ScenarioError::Io {
         file: path.to_path_buf(),
         source,
     })?;

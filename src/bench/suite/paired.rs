@@ -36,7 +36,7 @@ fn bad(file: &Path, line: usize, message: String) -> SuiteError {
 
 /// Reads `rollouts.csv` (the last column, the quoted failure text, is skipped).
 pub fn read_rollouts_csv(path: &Path) -> Result<Vec<RolloutRow>, SuiteError> {
-    let text = std::fs::read_to_string(path).map_err(|e| SuiteError::File {
+    let text = crate::files::read_text(path).map_err(|e| SuiteError::File {
         file: path.to_path_buf(),
         message: e.to_string(),
     })?;

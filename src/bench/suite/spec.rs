@@ -262,7 +262,7 @@ impl SuiteSpec {
     /// Loads a suite by name (`scenarios/suites/<name>.toml`) or path.
     pub fn find(name_or_path: &str) -> Result<Self, SuiteError> {
         let file = Self::file_of(name_or_path);
-        let text = std::fs::read_to_string(&file).map_err(|e| SuiteError::File {
+        let text = crate::files::read_text(&file).map_err(|e| SuiteError::File {
             file: file.clone(),
             message: e.to_string(),
         })?;

@@ -233,7 +233,7 @@ pub fn rollouts_csv(rollouts: &[RolloutResult]) -> String {
 /// Reads a `summary.json` (one written before the tracker axis too: its one `tracker` is
 /// every cell's).
 pub fn read_summary(path: &Path) -> Result<SuiteSummary, SuiteError> {
-    let text = std::fs::read_to_string(path).map_err(|e| SuiteError::File {
+    let text = crate::files::read_text(path).map_err(|e| SuiteError::File {
         file: path.to_path_buf(),
         message: e.to_string(),
     })?;

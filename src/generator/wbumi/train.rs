@@ -638,7 +638,7 @@ fn read_loss_csv(path: &Path) -> Vec<LossRow> {
 
 /// Reads a JSON file.
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, TrainError> {
-    let text = std::fs::read_to_string(path).map_err(|e| file_err(path, e))?;
+    let text = crate::files::read_text(path).map_err(|e| file_err(path, e))?;
     serde_json::from_str(&text).map_err(|e| file_err(path, e))
 }
 
@@ -665,13 +665,32 @@ pub fn write_untrained(config: &DitConfig, dir: &Path) -> Result<(), TrainError>
     save(&varmap, &model, &opts, &st, 0, (0.0, None), &[], dir)
 }
 
+/// The name of the first variable (sorted) of `varmap` that holds a NaN or infinite value.
+pub fn first_non_finite(varmap: &VarMap) -> candle_core::Result<Option<String>> {
+    let data = varmap.data().lock().expect("varmap lock not poisoned");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let v = data[name].as_tensor().flatten_all()?.to_dtype(DType::F32)?;
+        if v.to_vec1::<f32>()?.iter().any(|x| !x.is_finite()) {
+            return Ok(Some(name.clone()));
+        }
+    }
+    Ok(None)
+}
+
 /// Loads a trained model: `dir/{model.safetensors, config.json}`.
 pub fn load(dir: &Path) -> Result<(Dit, Checkpoint), TrainError> {
     let c: Checkpoint = read_json(&dir.join("config.json"))?;
     let (model, mut varmap) = new_model(&c.options.config, 0)?;
-    varmap
-        .load(dir.join("model.safetensors"))
-        .map_err(|e| file_err(&dir.join("model.safetensors"), e))?;
+    let weights = dir.join("model.safetensors");
+    varmap.load(&weights).map_err(|e| file_err(&weights, e))?;
+    if let Some(name) = first_non_finite(&varmap).map_err(|e| file_err(&weights, e))? {
+        return Err(file_err(
+            &weights,
+            format!("tensor {name}: holds a non-finite weight (NaN or infinite)"),
+        ));
+    }
     let _ = DType::F32;
     let _ = D::Minus1;
     Ok((model, c))
