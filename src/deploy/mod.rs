@@ -12,6 +12,7 @@
 pub mod episode;
 mod failure;
 pub mod fall;
+pub mod perturb;
 mod pipeline;
 mod planner;
 pub mod policy_run;

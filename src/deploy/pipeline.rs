@@ -74,6 +74,9 @@ pub(super) struct Pipeline {
     pub(super) look_ahead: Vec<[Vector3<f64>; 2]>,
     /// The generator calls' wall time so far (s).
     pub(super) gen_wall: f64,
+    /// A latency spike not yet taken: from this time (s) on, the next generator call's
+    /// output arrives after this factor times its latency.
+    pub(super) latency_spike: Option<(f64, f64)>,
 }
 
 impl Pipeline {
@@ -95,6 +98,7 @@ impl Pipeline {
             next_boundary: 0,
             look_ahead: Vec::new(),
             gen_wall: 0.0,
+            latency_spike: None,
         }
     }
 
@@ -138,8 +142,16 @@ impl Pipeline {
                     planner: &self.planner,
                     support: &self.support,
                 };
-                let (generation, samples, wall_s) =
+                let (mut generation, samples, wall_s) =
                     replan.generate(generator.as_mut(), variant, seed)?;
+                if let Some((at, factor)) = self.latency_spike {
+                    if t + 1e-9 >= at {
+                        let issued = self.next_boundary as f64 / FPS;
+                        generation.available_s =
+                            issued + (generation.available_s - issued) * factor;
+                        self.latency_spike = None;
+                    }
+                }
                 self.gen_wall += wall_s;
                 call_wall_s = Some(wall_s);
                 self.pending = Some(generation);

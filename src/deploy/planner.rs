@@ -49,6 +49,9 @@ pub struct EePlanner {
     initial: [Isometry3<f64>; 2],
     /// Knots of the error process: (position, rotation) per hand, unit std.
     knots: Vec<[(Vector3<f64>, Vector3<f64>); 2]>,
+    /// A latency spike not yet taken: from this time (s) on, the next observation's chunk
+    /// takes this factor times the latency.
+    latency_spike: Option<(f64, f64)>,
 }
 
 fn gauss3(rng: &mut ChaCha8Rng) -> Vector3<f64> {
@@ -76,7 +79,13 @@ impl EePlanner {
             next_obs_s: 0.0,
             initial,
             knots: Vec::new(),
+            latency_spike: None,
         }
+    }
+
+    /// From `at_s` on, the next observation's chunk takes `factor` times the latency (once).
+    pub fn set_latency_spike(&mut self, at_s: f64, factor: f64) {
+        self.latency_spike = Some((at_s, factor));
     }
 
     /// The unit error process of hand `h` at time `tau`: (position, rotation) vectors.
@@ -134,9 +143,16 @@ impl EePlanner {
             }
             relative.push(out);
         }
+        let mut latency = s.latency_s;
+        if let Some((at, factor)) = self.latency_spike {
+            if t + 1e-9 >= at {
+                latency *= factor;
+                self.latency_spike = None;
+            }
+        }
         self.pending.push(Chunk {
             t_obs: t,
-            available_s: t + s.latency_s,
+            available_s: t + latency,
             anchors: hands,
             relative,
         });

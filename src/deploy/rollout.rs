@@ -5,6 +5,8 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Quaternion, UnitQuaternion, Vector3};
 use rand::SeedableRng;
+
+use super::perturb::DrawnPerturbations;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -470,16 +472,26 @@ fn rollout_inner(
         }
         _ => EeScript::new(scenario, hands0),
     };
-    let planner = EePlanner::new(
-        &scenario.planner,
+    let control_dt = 1.0 / setup.control_hz;
+    let ticks = (scenario.duration_s * setup.control_hz).round() as usize;
+    let mut perturb =
+        DrawnPerturbations::draw(scenario, setup.seed, model.links.len(), ticks, control_dt);
+    let mut planner_spec = scenario.planner.clone();
+    let noise = perturb.planner_noise_scale();
+    planner_spec.noise_position_m = planner_spec.noise_position_m.map(|v| v * noise);
+    planner_spec.noise_rotation_deg = planner_spec.noise_rotation_deg.map(|v| v * noise);
+    let mut planner = EePlanner::new(
+        &planner_spec,
         script,
         hands0,
         ChaCha8Rng::seed_from_u64(setup.seed ^ 0x9e37_79b9_7f4a_7c15),
     );
+    if let Some((at, factor)) = perturb.latency_spike {
+        planner.set_latency_spike(at, factor);
+    }
 
-    let control_dt = 1.0 / setup.control_hz;
     let steps_per_tick = steps_per_tick(setup.sim.dt, control_dt)?;
-    let (mut tracker, mut sim) = tracker_and_world(setup, &initial, control_dt)?;
+    let (mut tracker, mut sim) = tracker_and_world(setup, &initial, control_dt, &perturb)?;
 
     let mut pipeline = Pipeline::new(
         planner,
@@ -487,6 +499,7 @@ fn rollout_inner(
         make_generator(model, variant, &initial)?,
         &initial,
     );
+    pipeline.latency_spike = perturb.latency_spike;
     let mut direct = match variant.source {
         ReferenceSource::DirectEe => {
             Some(DirectEe::new(model, &initial, soles0).map_err(RolloutFailure::generator)?)
@@ -502,11 +515,21 @@ fn rollout_inner(
     let mut gripper_next = 0usize;
     let events = &scenario.gripper;
 
-    let ticks = (scenario.duration_s * setup.control_hz).round() as usize;
+    let mut last_cmd: Option<JointCommand> = None;
+    let mut pushing = false;
     for tick in 0..ticks {
         let t = tick as f64 * control_dt;
-        let measured: MeasuredState = sim.measure();
-        if let Some(wall_s) = pipeline.advance(t, &measured, model, hands, variant, setup.seed)? {
+        let truth: MeasuredState = sim.measure();
+        // what the robot's sensors read (the trackers and the generator see it; the
+        // metrics keep the truth)
+        let sensed;
+        let measured: &MeasuredState = if perturb.noisy_sensors() {
+            sensed = perturb.sensed(&truth);
+            &sensed
+        } else {
+            &truth
+        };
+        if let Some(wall_s) = pipeline.advance(t, measured, model, hands, variant, setup.seed)? {
             result.generator_calls += 1;
             result.generator_call_wall_s.push(wall_s);
         }
@@ -529,19 +552,26 @@ fn rollout_inner(
             None if replay => tracker.look_ahead(t, &clip_frame),
             None => tracker.look_ahead(t, &|s| stream.sample(s)),
         }
-        let cmd: JointCommand = tracker.command(&reference, &measured);
+        let cmd: JointCommand = match last_cmd.take() {
+            // a lost control tick: the motors hold the previous command
+            Some(previous) if perturb.drops(tick) => previous,
+            _ => tracker.command(&reference, measured),
+        };
+        if !perturb.dropped_ticks.is_empty() {
+            last_cmd = Some(cmd.clone());
+        }
 
         // metrics of this tick (ground truth from the simulator: the observer, not the robot)
         let exec = [sim.link_pose(hands[0]), sim.link_pose(hands[1])];
         let ankle = [sim.link_pose(ankles[0]), sim.link_pose(ankles[1])];
-        series.push(&[targets.left, targets.right], &exec, &ankle, &measured);
+        series.push(&[targets.left, targets.right], &exec, &ankle, &truth);
         if direct.is_none() {
-            series.push_whole_body(model, &measured, &reference);
+            series.push_whole_body(model, &truth, &reference);
         }
         if let Some(obs) = observer.as_mut() {
             obs(&RolloutTick {
                 tick: TickRecord {
-                    measured: &measured,
+                    measured: &truth,
                     reference: &reference,
                     command: &cmd,
                     contacts: sim.ground_contacts(),
@@ -563,6 +593,11 @@ fn rollout_inner(
                 result.missed_grasps += 1;
             }
             gripper_next += 1;
+        }
+        let push = perturb.push_at(t);
+        if pushing || push != Vector3::zeros() {
+            sim.set_root_push(&push);
+            pushing = push != Vector3::zeros();
         }
         step_physics(&mut sim, steps_per_tick)?;
         result.sim_seconds = sim.time();
@@ -626,6 +661,7 @@ fn tracker_and_world(
     setup: &RolloutSetup<'_>,
     initial: &Configuration,
     control_dt: f64,
+    perturb: &DrawnPerturbations,
 ) -> Result<(Box<dyn Tracker>, RobotSim), RolloutFailure> {
     let model = setup.model;
     let default_gains = BalanceGains::default();
@@ -638,8 +674,16 @@ fn tracker_and_world(
         setup.balance_gains.unwrap_or(&default_gains),
     )
     .map_err(RolloutFailure::setup)?;
-    let mut sim =
-        RobotSim::new(model, setup.table, setup.sim, initial).map_err(RolloutFailure::setup)?;
+    // the simulated robot and ground may differ from what the tracker knows
+    let simulated = perturb.simulated_model(model);
+    let physics = perturb.simulated_physics(setup.sim);
+    let mut sim = RobotSim::new(
+        simulated.as_ref().unwrap_or(model),
+        setup.table,
+        &physics,
+        initial,
+    )
+    .map_err(RolloutFailure::setup)?;
     sim.add_scene(setup.scenario)
         .map_err(RolloutFailure::setup)?;
     Ok((tracker, sim))

@@ -304,7 +304,12 @@ impl MotionEncoder {
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
         let model = MotionAutoencoder::new(vb)?;
         let w = dir.join("encoder.safetensors");
-        varmap.load(&w).map_err(|e| file_err(&w, e))?;
+        varmap.load(&w).map_err(|e| {
+            file_err(
+                &w,
+                format!("does not hold the encoder {} describes: {e}", cfg.display()),
+            )
+        })?;
         if let Some(name) = crate::generator::wbumi::train::first_non_finite(&varmap)
             .map_err(|e| file_err(&w, e))?
         {

@@ -6,11 +6,13 @@
 //! (`scenarios/shelf_pnp.toml: objects[2].size: ...`). Coordinates are world coordinates of
 //! the robot's start: pelvis above the origin, facing +x, z up, metres and degrees.
 
+mod perturb;
 mod spec;
 mod trajectory;
 
 use std::path::{Path, PathBuf};
 
+pub use perturb::{EncoderNoise, ImuNoise, Perturbations, PushSpec};
 pub use spec::*;
 pub use trajectory::{EeScript, HandTrajectory};
 

@@ -47,6 +47,10 @@ pub struct Scenario {
     /// CSV with the header `t,hand,x,y,z,qx,qy,qz,qw` (hand `left`/`right`, world frame,
     /// metres, quaternion xyzw), times increasing per hand; linear between samples.
     pub ee_trajectory: Option<String>,
+    /// Perturbations of every rollout (pushes, latency spikes, friction, masses, sensor
+    /// noise, dropped ticks); none by default.
+    #[serde(default)]
+    pub perturbations: super::Perturbations,
     /// The file it was read from (set on load).
     #[serde(skip)]
     pub file: PathBuf,
@@ -374,7 +378,16 @@ impl Scenario {
             }
         }
         self.check_script()?;
-        self.check_success()
+        self.check_success()?;
+        self.perturbations
+            .check(self.duration_s)
+            .map_err(|(field, message)| self.invalid(field, message))
+    }
+
+    /// The name its rollouts' seeds derive from: a perturbed copy (`name~perturbation`, made
+    /// by a suite) shares its scenario's seeds, so perturbations meet the same rollouts.
+    pub fn seed_name(&self) -> &str {
+        self.name.split('~').next().unwrap_or(&self.name)
     }
 
     /// The name, duration, EE planner, initial noise and support schedule.

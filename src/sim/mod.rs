@@ -527,6 +527,16 @@ impl RobotSim {
         (force, torque)
     }
 
+    /// Pushes the root (pelvis) with `force` (N, world frame) at its centre of mass until the
+    /// next call; a zero force removes the push.
+    pub fn set_root_push(&mut self, force: &Vector3<f64>) {
+        let root = &mut self.world.bodies[self.bodies[0].handle];
+        root.reset_forces(true);
+        if *force != Vector3::zeros() {
+            root.add_force(to_vec(force), true);
+        }
+    }
+
     /// Removes the root assist wrench.
     pub fn clear_root_assist(&mut self) {
         let root = &mut self.world.bodies[self.bodies[0].handle];

@@ -684,7 +684,15 @@ pub fn load(dir: &Path) -> Result<(Dit, Checkpoint), TrainError> {
     let c: Checkpoint = read_json(&dir.join("config.json"))?;
     let (model, mut varmap) = new_model(&c.options.config, 0)?;
     let weights = dir.join("model.safetensors");
-    varmap.load(&weights).map_err(|e| file_err(&weights, e))?;
+    varmap.load(&weights).map_err(|e| {
+        file_err(
+            &weights,
+            format!(
+                "does not hold the model {} describes: {e}",
+                dir.join("config.json").display()
+            ),
+        )
+    })?;
     if let Some(name) = first_non_finite(&varmap).map_err(|e| file_err(&weights, e))? {
         return Err(file_err(
             &weights,
