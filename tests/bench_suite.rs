@@ -63,6 +63,7 @@ fn the_same_seeds_give_identical_summaries_at_one_and_two_threads() {
         balance_gains: None,
         tolerance: Tolerance::default(),
         latency: Default::default(),
+        perturbations: Vec::new(),
     };
     let a = run_suite(&spec, &model, &table, 1, &|_, _| {}).unwrap();
     let b = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
@@ -182,6 +183,7 @@ fn scenarios_with_a_recorded_motion_get_an_fid() {
         balance_gains: None,
         tolerance: Tolerance::default(),
         latency: Default::default(),
+        perturbations: Vec::new(),
     };
     let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
     // over the rollouts that stayed up: a cell whose rollouts all fell has none
@@ -328,6 +330,7 @@ fn a_suite_built_in_code_is_checked_before_it_runs() {
         balance_gains: None,
         tolerance: Tolerance::default(),
         latency: Default::default(),
+        perturbations: Vec::new(),
     };
     for (spec, field) in [
         (
@@ -376,6 +379,7 @@ fn a_suite_of_two_trackers_runs_every_cell_under_each() {
         balance_gains: None,
         tolerance: Tolerance::default(),
         latency: Default::default(),
+        perturbations: Vec::new(),
     };
     let run = run_suite(&spec, &model, &table, 2, &|_, _| {}).unwrap();
     let cells: Vec<(&str, &str)> = run

@@ -233,7 +233,7 @@ pub fn bench(args: BenchArgs) -> Result<()> {
         record_worst_rollouts(
             &model,
             &table,
-            spec,
+            &plan,
             &run.rollouts,
             args.record_worst,
             &dir.join("recordings"),
@@ -422,17 +422,16 @@ fn print_deltas(deltas: &[Delta]) {
 fn record_worst_rollouts(
     model: &RobotModel,
     table: &ActuatorTable,
-    spec: &SuiteSpec,
+    plan: &SuitePlan,
     rollouts: &[RolloutResult],
     k: usize,
     dir: &Path,
 ) -> Result<()> {
+    let spec = &plan.spec;
     let sim = SimConfig::of(spec.physics);
     for &tracker in &spec.trackers {
-        for sc_name in &spec.scenarios {
-            let scenario = wbumi::scenario::find_scenario(sc_name)?;
-            for v_name in &spec.variants {
-                let variant = spec.variant(v_name).map_err(anyhow::Error::msg)?;
+        for scenario in plan.scenarios() {
+            for variant in plan.variants() {
                 let mut cell: Vec<&RolloutResult> = rollouts
                     .iter()
                     .filter(|r| {
@@ -465,7 +464,7 @@ fn record_worst_rollouts(
                     let want_rrd = cfg!(feature = "rerun");
                     let mut rec = wbumi::log::RolloutRecorders::create(
                         model,
-                        &scenario,
+                        scenario,
                         Some(&mcap),
                         want_rrd.then_some(rrd.as_path()),
                         false,
@@ -476,8 +475,8 @@ fn record_worst_rollouts(
                         sim: &sim,
                         tracker,
                         balance_gains: spec.balance_gains.as_ref(),
-                        scenario: &scenario,
-                        variant: &variant,
+                        scenario,
+                        variant,
                         seed: r.seed,
                         control_hz: 50.0,
                     };

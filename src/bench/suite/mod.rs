@@ -21,6 +21,7 @@ use crate::sim::SimConfig;
 mod journal;
 mod paired;
 mod report;
+mod robustness;
 mod spec;
 mod summary;
 
@@ -29,7 +30,11 @@ pub use journal::{
 };
 pub use paired::{paired_compare, read_rollouts_csv, PairedDelta, RolloutRow};
 pub use report::{report_markdown, scenario_plot_svg, PAPER_SHELF_TABLE};
-pub use spec::{rollout_seed, suite_dir, Latency, SuiteError, SuiteSpec, Tolerance, VariantSpec};
+pub use robustness::{robustness_markdown, split_scenario, UPRIGHT_THRESHOLD};
+pub use spec::{
+    rollout_seed, suite_dir, Latency, PerturbationCase, SuiteError, SuiteSpec, Tolerance,
+    VariantSpec,
+};
 pub use summary::{
     compare, read_summary, rollouts_csv, summarize_cell, CellSummary, Delta, SuiteSummary,
     SwitchSummary, FALL_AFTER_SWITCH_S, METRICS,
@@ -158,11 +163,13 @@ impl SuitePlan {
     pub fn new(spec: &SuiteSpec, suite_files: &[PathBuf]) -> Result<Self, SuiteError> {
         // a spec built in code, or changed after it was read, is checked as a file is
         spec.validate(Path::new(&format!("suite {}", spec.name)))?;
-        let scenarios: Vec<Scenario> = spec
-            .scenarios
-            .iter()
-            .map(|s| find_scenario(s))
-            .collect::<Result<_, _>>()?;
+        let scenarios = perturbed_scenarios(
+            spec,
+            spec.scenarios
+                .iter()
+                .map(|s| find_scenario(s))
+                .collect::<Result<_, _>>()?,
+        )?;
         let variants: Vec<Variant> = spec
             .variants
             .iter()
@@ -195,7 +202,7 @@ impl SuitePlan {
     /// The number of rollouts in the suite.
     pub fn job_count(&self) -> usize {
         let s = &self.spec;
-        s.trackers.len() * s.scenarios.len() * s.variants.len() * s.rollouts
+        s.trackers.len() * self.scenarios.len() * s.variants.len() * s.rollouts
     }
 
     /// Job `j` of the suite order.
@@ -206,11 +213,22 @@ impl SuitePlan {
         let variant = rest % s.variants.len();
         let rest = rest / s.variants.len();
         Job {
-            tracker: rest / s.scenarios.len(),
-            scenario: rest % s.scenarios.len(),
+            tracker: rest / self.scenarios.len(),
+            scenario: rest % self.scenarios.len(),
             variant,
             index,
         }
+    }
+
+    /// The scenarios the cells run (each scenario under each perturbation, when the suite
+    /// declares some), in suite order.
+    pub fn scenarios(&self) -> &[Scenario] {
+        &self.scenarios
+    }
+
+    /// The variants, in suite order.
+    pub fn variants(&self) -> &[Variant] {
+        &self.variants
     }
 
     /// Job `j` in words: `tracker/scenario/variant #index`.
@@ -288,7 +306,7 @@ impl SuitePlan {
             balance_gains: self.spec.balance_gains.as_ref(),
             scenario: sc,
             variant: &self.variants[job.variant],
-            seed: rollout_seed(self.spec.seed, &sc.name, job.index),
+            seed: rollout_seed(self.spec.seed, sc.seed_name(), job.index),
             control_hz: CONTROL_HZ,
         };
         let mut r = run_rollout_caught(&setup, job.index);
@@ -419,6 +437,35 @@ pub fn run_suite(
         wall_s: clock.elapsed().as_secs_f64(),
     };
     plan.finish(records, vec![segment])
+}
+
+/// Each scenario under each of the suite's perturbations (`<scenario>~<perturbation>`,
+/// scenario-major), its own `[perturbations]` overlaid; the scenarios as they are when the
+/// suite declares none.
+fn perturbed_scenarios(
+    spec: &SuiteSpec,
+    scenarios: Vec<Scenario>,
+) -> Result<Vec<Scenario>, SuiteError> {
+    if spec.perturbations.is_empty() {
+        return Ok(scenarios);
+    }
+    let mut out = Vec::new();
+    for sc in &scenarios {
+        for (i, p) in spec.perturbations.iter().enumerate() {
+            let mut copy = sc.clone();
+            copy.name = format!("{}~{}", sc.name, p.name);
+            copy.perturbations = sc.perturbations.overlaid(&p.with);
+            copy.perturbations
+                .check(sc.duration_s)
+                .map_err(|(field, message)| SuiteError::Invalid {
+                    file: sc.file.clone(),
+                    field: format!("{field} (with the suite's perturbation[{i}] {:?})", p.name),
+                    message,
+                })?;
+            out.push(copy);
+        }
+    }
+    Ok(out)
 }
 
 /// Each scenario's recorded motion as an FID feature (none without a clip or an encoder).
@@ -567,7 +614,15 @@ pub fn write_results(dir: &Path, run: &SuiteRun) -> Result<Vec<PathBuf>, SuiteEr
     )?;
     let mut plotted: Vec<(&str, &str)> = Vec::new();
     for c in &run.summary.cells {
-        if !plotted.contains(&(c.tracker.as_str(), c.scenario.as_str())) {
+        // a perturbed suite: the plots of the unperturbed copies only
+        let perturbed = split_scenario(&c.scenario).is_some_and(|(_, p)| {
+            run.summary
+                .suite
+                .perturbations
+                .iter()
+                .any(|q| q.name == p && !q.with.is_none())
+        });
+        if !perturbed && !plotted.contains(&(c.tracker.as_str(), c.scenario.as_str())) {
             plotted.push((&c.tracker, &c.scenario));
         }
     }

@@ -122,14 +122,22 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
             .filter(|c| c.tracker == *tracker)
             .collect();
         let _ = writeln!(s, "## Tracker `{tracker}`\n");
-        for sc in distinct(&cells, |c| c.scenario.as_str()) {
+        // a perturbed suite's tables are the robustness section's
+        let detailed = |sc: &str| super::split_scenario(sc).is_none();
+        for sc in distinct(&cells, |c| c.scenario.as_str())
+            .into_iter()
+            .filter(|sc| detailed(sc))
+        {
             let of: Vec<&CellSummary> =
                 cells.iter().copied().filter(|c| c.scenario == sc).collect();
             scenario_section(&mut s, tracker, sc, &of);
         }
-        success_table(&mut s, tracker, &cells);
+        if spec.perturbations.is_empty() {
+            success_table(&mut s, tracker, &cells);
+        }
     }
-    if trackers.len() > 1 {
+    s.push_str(&super::robustness_markdown(summary));
+    if trackers.len() > 1 && spec.perturbations.is_empty() {
         tracker_vs_tracker(&mut s, &all, &trackers);
     }
     switch_table(&mut s, &all);

@@ -77,6 +77,42 @@ pub struct SuiteSpec {
     /// default, deterministic), or each call's measured wall time on this machine.
     #[serde(default, skip_serializing_if = "Latency::is_paper")]
     pub latency: Latency,
+    /// Perturbations every scenario runs under (`[[perturbation]]` tables): each makes a
+    /// copy `<scenario>~<name>` of every scenario with its fields overlaid on the scenario's
+    /// `[perturbations]`; none: the scenarios as they are.
+    #[serde(
+        default,
+        rename = "perturbation",
+        skip_serializing_if = "Vec::is_empty"
+    )]
+    pub perturbations: Vec<PerturbationCase>,
+}
+
+/// A perturbation of a suite (`[[perturbation]]`), applied to every scenario; `family` and
+/// `magnitude` place it in a sweep (the REPORT finds, per tracker, the first magnitude of
+/// each family at which fewer than 90 % of the rollouts stay upright).
+///
+/// ```toml
+/// [[perturbation]]
+/// name = "push-100"
+/// family = "push force (N)"
+/// magnitude = 100
+/// with = { push = { force_n = [100, 100], duration_s = [0.15, 0.15] } }
+/// ```
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PerturbationCase {
+    /// Its name (the scenario copies are `<scenario>~<name>`).
+    pub name: String,
+    /// The sweep it belongs to.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<String>,
+    /// Its magnitude in the sweep.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub magnitude: Option<f64>,
+    /// The perturbations (a scenario's `[perturbations]` fields; none: the nominal case).
+    #[serde(default)]
+    pub with: crate::scenario::Perturbations,
 }
 
 /// A variant declared in a suite file: the built-in variant `base` with the fields given
@@ -339,6 +375,30 @@ impl SuiteSpec {
                     )
                 })?;
             }
+        }
+        for (i, p) in self.perturbations.iter().enumerate() {
+            let field = |f: &str| format!("perturbation[{i}].{f}");
+            if p.name.trim().is_empty() || p.name.contains('~') {
+                return Err(bad(
+                    &field("name"),
+                    format!("must be non-empty and without '~', got {:?}", p.name),
+                ));
+            }
+            if self.perturbations[..i].iter().any(|o| o.name == p.name) {
+                return Err(bad(
+                    &field("name"),
+                    format!("\"{}\" declared twice", p.name),
+                ));
+            }
+            if p.family.is_some() != p.magnitude.is_some_and(f64::is_finite) {
+                return Err(bad(
+                    &field("magnitude"),
+                    "a sweep point needs both family and a finite magnitude".into(),
+                ));
+            }
+            p.with.check(600.0).map_err(|(f, message)| {
+                bad(&field(&f.replace("perturbations.", "with.")), message)
+            })?;
         }
         self.check_balance_gains()
             .map_err(|(field, message)| bad(&field, message))

@@ -373,6 +373,7 @@ mod tests {
             balance_gains: None,
             tolerance: Tolerance::default(),
             latency: Default::default(),
+            perturbations: Vec::new(),
         }
     }
 
