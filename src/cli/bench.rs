@@ -181,8 +181,12 @@ pub fn bench(args: BenchArgs) -> Result<()> {
     let spec = &plan.spec;
     let shard = state.header.shard;
     let todo = state.missing().len();
+    let perturbations = match spec.perturbations.len() {
+        0 => String::new(),
+        n => format!(" x {n} perturbations"),
+    };
     eprintln!(
-        "bench {}: {} trackers x {} scenarios x {} variants x {} rollouts = {} rollouts{}",
+        "bench {}: {} trackers x {} scenarios{perturbations} x {} variants x {} rollouts = {} rollouts{}",
         spec.name,
         spec.trackers.len(),
         spec.scenarios.len(),
@@ -246,7 +250,11 @@ pub fn bench(args: BenchArgs) -> Result<()> {
 pub fn merge(args: MergeArgs) -> Result<()> {
     let (header, records, segments) = bs::merge_journals(&args.shards)?;
     let plan = SuitePlan::new(&header.suite, &header.suite_files)?;
-    header.check_plan(&plan, Path::new("merge (this checkout)"))?;
+    // the shards ran the rollouts (their commit is the result's); this process only
+    // summarizes them, with the same inputs and parameters
+    header.check_inputs(&plan, Path::new("merge (this checkout)"))?;
+    let mut plan = plan;
+    plan.provenance = header.provenance.clone();
     let dir = args
         .out
         .clone()

@@ -107,7 +107,22 @@ impl JournalHeader {
     /// Refuses a plan whose checkout, inputs or parameters differ from the journal's, naming
     /// the differences (a run continues or merges only with what it started with).
     pub fn check_plan(&self, plan: &SuitePlan, file: &Path) -> Result<(), SuiteError> {
-        let differences = self.provenance.differences(&plan.provenance);
+        self.check_against(plan, file, true)
+    }
+
+    /// As [`Self::check_plan`], the commit left out: for a process that only summarizes the
+    /// rollouts (`wbumi merge`), whose inputs and parameters must still be the run's.
+    pub fn check_inputs(&self, plan: &SuitePlan, file: &Path) -> Result<(), SuiteError> {
+        self.check_against(plan, file, false)
+    }
+
+    fn check_against(&self, plan: &SuitePlan, file: &Path, code: bool) -> Result<(), SuiteError> {
+        let differences: Vec<String> = self
+            .provenance
+            .differences(&plan.provenance)
+            .into_iter()
+            .filter(|d| code || !d.starts_with("commit:"))
+            .collect();
         if differences.is_empty() && plan.job_count() == self.jobs {
             return Ok(());
         }

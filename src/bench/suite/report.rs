@@ -113,7 +113,16 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
         spec.rollouts, spec.physics.name(), trackers_label(spec), spec.seed, summary.version
     );
     provenance_header(&mut s, summary);
-    let all: Vec<&CellSummary> = summary.cells.iter().collect();
+    // a perturbed suite: the detailed tables are its nominal cells' (the rest are the
+    // robustness section's)
+    let nominal = |c: &&CellSummary| match super::split_scenario(&c.scenario) {
+        None => true,
+        Some((_, p)) => spec
+            .perturbations
+            .iter()
+            .any(|q| q.name == p && q.with.is_none()),
+    };
+    let all: Vec<&CellSummary> = summary.cells.iter().filter(nominal).collect();
     let trackers = distinct(&all, |c| c.tracker.as_str());
     for tracker in &trackers {
         let cells: Vec<&CellSummary> = all
@@ -122,22 +131,15 @@ pub fn report_markdown(summary: &SuiteSummary, timing: Option<&SuiteTiming>) -> 
             .filter(|c| c.tracker == *tracker)
             .collect();
         let _ = writeln!(s, "## Tracker `{tracker}`\n");
-        // a perturbed suite's tables are the robustness section's
-        let detailed = |sc: &str| super::split_scenario(sc).is_none();
-        for sc in distinct(&cells, |c| c.scenario.as_str())
-            .into_iter()
-            .filter(|sc| detailed(sc))
-        {
+        for sc in distinct(&cells, |c| c.scenario.as_str()) {
             let of: Vec<&CellSummary> =
                 cells.iter().copied().filter(|c| c.scenario == sc).collect();
             scenario_section(&mut s, tracker, sc, &of);
         }
-        if spec.perturbations.is_empty() {
-            success_table(&mut s, tracker, &cells);
-        }
+        success_table(&mut s, tracker, &cells);
     }
     s.push_str(&super::robustness_markdown(summary));
-    if trackers.len() > 1 && spec.perturbations.is_empty() {
+    if trackers.len() > 1 {
         tracker_vs_tracker(&mut s, &all, &trackers);
     }
     switch_table(&mut s, &all);
