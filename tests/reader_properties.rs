@@ -44,30 +44,38 @@ fn finite(what: &str, v: f64) -> Result<(), String> {
 /// Case limits: a case slower than this is a hang.
 const LIMIT_MS: f64 = 10_000.0;
 
+/// [`check_reader`] on `file`, rewritten with each mutation before `read` reads it; every
+/// refusal must name the file.
+fn check_file(
+    reader: &str,
+    valid: &[u8],
+    text: bool,
+    cases: usize,
+    file: &Path,
+    read: &mut dyn FnMut(&Path) -> Result<(), String>,
+) {
+    let name = file.file_name().unwrap().to_string_lossy().into_owned();
+    check_reader(reader, valid, text, cases, &name, LIMIT_MS, &mut |b, _| {
+        std::fs::write(file, b).unwrap();
+        read(file)
+    });
+}
+
 fn urdf(cases: usize) {
     let valid = std::fs::read(repo("models/g1/g1_29dof.urdf")).unwrap();
     let dir = scratch("urdf");
     let file = dir.join("g1_29dof.urdf");
-    check_reader(
-        "urdf",
-        &valid,
-        true,
-        cases,
-        "g1_29dof.urdf",
-        LIMIT_MS,
-        &mut |b, _| {
-            std::fs::write(&file, b).unwrap();
-            let m = RobotModel::from_urdf_file(&file).map_err(|e| e.to_string())?;
-            for l in &m.links {
-                finite("link mass", l.mass)?;
-                assert!(l.mass >= 0.0, "accepted a negative mass {}", l.mass);
-                for v in l.com.iter().chain(l.inertia.iter()) {
-                    finite("link inertia or centre of mass", *v)?;
-                }
+    check_file("urdf", &valid, true, cases, &file, &mut |file| {
+        let m = RobotModel::from_urdf_file(&file).map_err(|e| e.to_string())?;
+        for l in &m.links {
+            finite("link mass", l.mass)?;
+            assert!(l.mass >= 0.0, "accepted a negative mass {}", l.mass);
+            for v in l.com.iter().chain(l.inertia.iter()) {
+                finite("link inertia or centre of mass", *v)?;
             }
-            Ok(())
-        },
-    );
+        }
+        Ok(())
+    });
 }
 
 fn actuators(cases: usize) {
@@ -75,20 +83,11 @@ fn actuators(cases: usize) {
     let valid = std::fs::read(repo("models/g1/g1_29dof.toml")).unwrap();
     let dir = scratch("actuators");
     let file = dir.join("g1_29dof.toml");
-    check_reader(
-        "actuator table",
-        &valid,
-        true,
-        cases,
-        "g1_29dof.toml",
-        LIMIT_MS,
-        &mut |b, _| {
-            std::fs::write(&file, b).unwrap();
-            wbumi::robot::ActuatorTable::from_file(&file, &model)
-                .map(|_| ())
-                .map_err(|e| e.to_string())
-        },
-    );
+    check_file("actuator table", &valid, true, cases, &file, &mut |file| {
+        wbumi::robot::ActuatorTable::from_file(&file, &model)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    });
 }
 
 fn scenarios(cases: usize) {
@@ -99,16 +98,13 @@ fn scenarios(cases: usize) {
             "scenarios/.props-{name}-{}.toml",
             std::process::id()
         ));
-        let file_name = file.file_name().unwrap().to_string_lossy().into_owned();
-        check_reader(
+        check_file(
             &format!("scenario {name}"),
             &valid,
             true,
             cases / 4,
-            &file_name,
-            LIMIT_MS,
-            &mut |b, _| {
-                std::fs::write(&file, b).unwrap();
+            &file,
+            &mut |file| {
                 let s = wbumi::scenario::load_scenario(&file).map_err(|e| e.to_string())?;
                 finite("duration", s.duration_s)?;
                 assert!(s.duration_s > 0.0, "accepted duration {}", s.duration_s);
@@ -124,15 +120,13 @@ fn suites(cases: usize) {
         let valid = std::fs::read(repo(&format!("scenarios/suites/{name}.toml"))).unwrap();
         let dir = scratch(&format!("suite-{name}"));
         let file = dir.join(format!("{name}.toml"));
-        check_reader(
+        check_file(
             &format!("suite {name}"),
             &valid,
             true,
             cases / 2,
-            &format!("{name}.toml"),
-            LIMIT_MS,
-            &mut |b, _| {
-                std::fs::write(&file, b).unwrap();
+            &file,
+            &mut |file| {
                 wbumi::bench::suite::SuiteSpec::find(&file.display().to_string())
                     .map(|_| ())
                     .map_err(|e| e.to_string())
@@ -190,18 +184,15 @@ fn motion(cases: usize, format: &str) {
         }
     };
     let valid = std::fs::read(&file).unwrap();
-    let name = file.file_name().unwrap().to_string_lossy().into_owned();
     // the clip reads back before it is mutated
     check_motion(&wbumi::motion::read_motion(&file, Some(30.0)).unwrap()).unwrap();
-    check_reader(
+    check_file(
         &format!("motion {format}"),
         &valid,
         text,
         cases,
-        &name,
-        LIMIT_MS,
-        &mut |b, _| {
-            std::fs::write(&file, b).unwrap();
+        &file,
+        &mut |file| {
             let m = wbumi::motion::read_motion(&file, Some(30.0)).map_err(|e| e.to_string())?;
             check_motion(&m)
         },
@@ -212,20 +203,11 @@ fn summary(cases: usize) {
     let valid = std::fs::read(repo("results/ci/summary.json")).unwrap();
     let dir = scratch("summary");
     let file = dir.join("summary.json");
-    check_reader(
-        "summary.json",
-        &valid,
-        true,
-        cases,
-        "summary.json",
-        LIMIT_MS,
-        &mut |b, _| {
-            std::fs::write(&file, b).unwrap();
-            wbumi::bench::suite::read_summary(&file)
-                .map(|_| ())
-                .map_err(|e| e.to_string())
-        },
-    );
+    check_file("summary.json", &valid, true, cases, &file, &mut |file| {
+        wbumi::bench::suite::read_summary(&file)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    });
 }
 
 fn onnx(cases: usize) {
@@ -261,15 +243,13 @@ fn checkpoint(cases: usize) {
     for (part, text) in [("model.safetensors", false), ("config.json", true)] {
         let file = dir.join(part);
         let valid = std::fs::read(&file).unwrap();
-        check_reader(
+        check_file(
             &format!("checkpoint {part}"),
             &valid,
             text,
             cases / 2,
-            part,
-            LIMIT_MS,
-            &mut |b, _| {
-                std::fs::write(&file, b).unwrap();
+            &file,
+            &mut |file| {
                 WbumiGenerator::load(&dir, &model, true)
                     .map(|_| ())
                     .map_err(|e| e.to_string())
@@ -289,15 +269,13 @@ fn fid_encoder(cases: usize) {
     for (part, text) in [("encoder.safetensors", false), ("config.json", true)] {
         let file = dir.join(part);
         let valid = std::fs::read(&file).unwrap();
-        check_reader(
+        check_file(
             &format!("FID encoder {part}"),
             &valid,
             text,
             cases / 2,
-            part,
-            LIMIT_MS,
-            &mut |b, _| {
-                std::fs::write(&file, b).unwrap();
+            &file,
+            &mut |file| {
                 wbumi::fid::MotionEncoder::load(&dir)
                     .map(|_| ())
                     .map_err(|e| e.to_string())
@@ -324,20 +302,11 @@ fn journal(cases: usize) {
     let file = dir.join("journal.jsonl");
     let valid = std::fs::read(&file).unwrap();
     assert_eq!(JournalState::read(&dir).unwrap().records.len(), 2);
-    check_reader(
-        "journal.jsonl",
-        &valid,
-        true,
-        cases,
-        "journal.jsonl",
-        LIMIT_MS,
-        &mut |b, _| {
-            std::fs::write(&file, b).unwrap();
-            let s = JournalState::read(&dir).map_err(|e| e.to_string())?;
-            assert!(s.records.len() <= 2, "accepted {} records", s.records.len());
-            Ok(())
-        },
-    );
+    check_file("journal.jsonl", &valid, true, cases, &file, &mut |file| {
+        let s = JournalState::read(&dir).map_err(|e| e.to_string())?;
+        assert!(s.records.len() <= 2, "accepted {} records", s.records.len());
+        Ok(())
+    });
 }
 
 /// CI's case count per reader (`WBUMI_PROPERTY_CASES` overrides it).

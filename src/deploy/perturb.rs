@@ -8,10 +8,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::interface::MeasuredState;
+use crate::interface::{JointCommand, MeasuredState};
 use crate::robot::RobotModel;
 use crate::scenario::{Perturbations, Scenario};
-use crate::sim::SimConfig;
+use crate::sim::{RobotSim, SimConfig};
 
 /// One push: a horizontal force on the pelvis over `[start_s, end_s)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,6 +39,10 @@ pub struct DrawnPerturbations {
     /// The control ticks lost.
     pub dropped_ticks: Vec<usize>,
     sensor_rng: ChaCha8Rng,
+    /// The last command sent (kept only when ticks are dropped).
+    last_command: Option<JointCommand>,
+    /// Whether a push force is set on the simulator.
+    pushing: bool,
 }
 
 fn uniform(rng: &mut ChaCha8Rng, r: [f64; 2]) -> f64 {
@@ -106,6 +110,8 @@ impl DrawnPerturbations {
             mass_scale,
             dropped_ticks,
             sensor_rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6e6f_6973_65),
+            last_command: None,
+            pushing: false,
         }
     }
 
@@ -146,6 +152,47 @@ impl DrawnPerturbations {
             .filter(|p| p.start_s <= t + 1e-9 && t + 1e-9 < p.end_s)
             .map(|p| p.force)
             .sum()
+    }
+
+    /// The command of control tick `tick`: the tracker's (`compute`), or, on a lost tick,
+    /// the previous one held by the motors.
+    pub fn command(&mut self, tick: usize, compute: impl FnOnce() -> JointCommand) -> JointCommand {
+        let cmd = match self.last_command.take() {
+            Some(previous) if self.drops(tick) => previous,
+            _ => compute(),
+        };
+        if !self.dropped_ticks.is_empty() {
+            self.last_command = Some(cmd.clone());
+        }
+        cmd
+    }
+
+    /// Sets the push on the pelvis for the control tick that starts at `t`.
+    pub fn push(&mut self, sim: &mut RobotSim, t: f64) {
+        let force = self.push_at(t);
+        if self.pushing || force != Vector3::zeros() {
+            sim.set_root_push(&force);
+            self.pushing = force != Vector3::zeros();
+        }
+    }
+
+    /// The EE planner of `spec`'s error scaled and its latency spike set.
+    pub fn planner(
+        &self,
+        spec: &crate::scenario::PlannerSpec,
+        script: crate::scenario::EeScript,
+        hands: [nalgebra::Isometry3<f64>; 2],
+        rng: ChaCha8Rng,
+    ) -> super::EePlanner {
+        let mut spec = spec.clone();
+        let noise = self.planner_noise_scale();
+        spec.noise_position_m = spec.noise_position_m.map(|v| v * noise);
+        spec.noise_rotation_deg = spec.noise_rotation_deg.map(|v| v * noise);
+        let mut planner = super::EePlanner::new(&spec, script, hands, rng);
+        if let Some((at, factor)) = self.latency_spike {
+            planner.set_latency_spike(at, factor);
+        }
+        planner
     }
 
     /// Whether control tick `tick` is lost.

@@ -12,7 +12,7 @@ use rand_distr::{Distribution, Normal};
 
 use super::failure::{CriterionFailure, RolloutFailure};
 use super::pipeline::{make_generator, Pipeline};
-use super::{EePlanner, ReferenceSource, Variant};
+use super::{ReferenceSource, Variant};
 use crate::control::{BalanceGains, GravityFeedForward};
 use crate::deploy::episode::{frame_mpjpe_root_relative_cm, TickRecord};
 use crate::deploy::fall::{fall_of, tilt_deg};
@@ -476,19 +476,12 @@ fn rollout_inner(
     let ticks = (scenario.duration_s * setup.control_hz).round() as usize;
     let mut perturb =
         DrawnPerturbations::draw(scenario, setup.seed, model.links.len(), ticks, control_dt);
-    let mut planner_spec = scenario.planner.clone();
-    let noise = perturb.planner_noise_scale();
-    planner_spec.noise_position_m = planner_spec.noise_position_m.map(|v| v * noise);
-    planner_spec.noise_rotation_deg = planner_spec.noise_rotation_deg.map(|v| v * noise);
-    let mut planner = EePlanner::new(
-        &planner_spec,
+    let planner = perturb.planner(
+        &scenario.planner,
         script,
         hands0,
         ChaCha8Rng::seed_from_u64(setup.seed ^ 0x9e37_79b9_7f4a_7c15),
     );
-    if let Some((at, factor)) = perturb.latency_spike {
-        planner.set_latency_spike(at, factor);
-    }
 
     let steps_per_tick = steps_per_tick(setup.sim.dt, control_dt)?;
     let (mut tracker, mut sim) = tracker_and_world(setup, &initial, control_dt, &perturb)?;
@@ -515,8 +508,6 @@ fn rollout_inner(
     let mut gripper_next = 0usize;
     let events = &scenario.gripper;
 
-    let mut last_cmd: Option<JointCommand> = None;
-    let mut pushing = false;
     for tick in 0..ticks {
         let t = tick as f64 * control_dt;
         let truth: MeasuredState = sim.measure();
@@ -552,14 +543,7 @@ fn rollout_inner(
             None if replay => tracker.look_ahead(t, &clip_frame),
             None => tracker.look_ahead(t, &|s| stream.sample(s)),
         }
-        let cmd: JointCommand = match last_cmd.take() {
-            // a lost control tick: the motors hold the previous command
-            Some(previous) if perturb.drops(tick) => previous,
-            _ => tracker.command(&reference, measured),
-        };
-        if !perturb.dropped_ticks.is_empty() {
-            last_cmd = Some(cmd.clone());
-        }
+        let cmd: JointCommand = perturb.command(tick, || tracker.command(&reference, measured));
 
         // metrics of this tick (ground truth from the simulator: the observer, not the robot)
         let exec = [sim.link_pose(hands[0]), sim.link_pose(hands[1])];
@@ -585,20 +569,9 @@ fn rollout_inner(
         }
 
         sim.apply_command(&cmd);
-        let due = events[gripper_next..]
-            .iter()
-            .take_while(|e| e.t < t + control_dt - 1e-9);
-        for event in due {
-            if !apply_gripper_event(&mut sim, event, hands) {
-                result.missed_grasps += 1;
-            }
-            gripper_next += 1;
-        }
-        let push = perturb.push_at(t);
-        if pushing || push != Vector3::zeros() {
-            sim.set_root_push(&push);
-            pushing = push != Vector3::zeros();
-        }
+        result.missed_grasps +=
+            apply_due_gripper_events(&mut sim, events, &mut gripper_next, t + control_dt, hands);
+        perturb.push(&mut sim, t);
         step_physics(&mut sim, steps_per_tick)?;
         result.sim_seconds = sim.time();
         if let Some(fell) = fall_now(&sim) {
@@ -713,6 +686,23 @@ fn object_poses(sim: &RobotSim) -> Vec<(String, Isometry3<f64>)> {
     (0..sim.num_objects())
         .map(|i| (sim.object_name(i).to_string(), sim.object_pose(i)))
         .collect()
+}
+
+/// Applies the gripper events from `next` that are due before `t_end` (advancing `next`);
+/// returns how many closed on nothing.
+fn apply_due_gripper_events(
+    sim: &mut RobotSim,
+    events: &[crate::scenario::GripperEventSpec],
+    next: &mut usize,
+    t_end: f64,
+    hands: [usize; 2],
+) -> usize {
+    let mut missed = 0;
+    while let Some(event) = events.get(*next).filter(|e| e.t < t_end - 1e-9) {
+        missed += !apply_gripper_event(sim, event, hands) as usize;
+        *next += 1;
+    }
+    missed
 }
 
 /// Closes or opens a gripper; false for a close that grasped nothing.
