@@ -249,7 +249,7 @@ fn checkpoint(cases: usize) {
             text,
             cases / 2,
             &file,
-            &mut |file| {
+            &mut |_| {
                 WbumiGenerator::load(&dir, &model, true)
                     .map(|_| ())
                     .map_err(|e| e.to_string())
@@ -275,7 +275,7 @@ fn fid_encoder(cases: usize) {
             text,
             cases / 2,
             &file,
-            &mut |file| {
+            &mut |_| {
                 wbumi::fid::MotionEncoder::load(&dir)
                     .map(|_| ())
                     .map_err(|e| e.to_string())
@@ -302,7 +302,7 @@ fn journal(cases: usize) {
     let file = dir.join("journal.jsonl");
     let valid = std::fs::read(&file).unwrap();
     assert_eq!(JournalState::read(&dir).unwrap().records.len(), 2);
-    check_file("journal.jsonl", &valid, true, cases, &file, &mut |file| {
+    check_file("journal.jsonl", &valid, true, cases, &file, &mut |_| {
         let s = JournalState::read(&dir).map_err(|e| e.to_string())?;
         assert!(s.records.len() <= 2, "accepted {} records", s.records.len());
         Ok(())

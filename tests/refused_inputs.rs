@@ -79,3 +79,37 @@ fn a_missing_path_or_an_empty_folder_is_named() {
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn a_clip_with_no_frames_is_refused_naming_its_file() {
+    let (model, table) = wbumi::robot::load_g1().unwrap();
+    let clip = wbumi::generator::synth::Synthesizer::new(&model, &table)
+        .unwrap()
+        .clip(1, 0)
+        .unwrap();
+    let d = bad_clips("frames");
+    for name in ["empty_bones.csv", "empty_g1.csv"] {
+        let f = d.join(name);
+        if name.contains("bones") {
+            wbumi::motion::bones::write(&clip, &f).unwrap();
+        } else {
+            wbumi::motion::g1csv::write(&clip, &f).unwrap();
+        }
+        // the header (BONES-SEED) or nothing (G1 CSV) left
+        let text = std::fs::read_to_string(&f).unwrap();
+        let header = if name.contains("bones") {
+            text.lines().next().unwrap().to_string() + "\n"
+        } else {
+            String::new()
+        };
+        std::fs::write(&f, header).unwrap();
+        let e = wbumi::motion::read_motion(&f, Some(30.0))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(name) && (e.contains("no frames") || e.contains("empty file")),
+            "{e}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}

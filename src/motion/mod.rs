@@ -385,11 +385,19 @@ pub fn read_motion(path: &Path, fps: Option<f64>) -> Result<Motion, MotionError>
     let format = MotionFormat::detect(path)?;
     let fps = fps.or(format.default_fps());
     let m = match format {
-        MotionFormat::G1Csv => g1csv::read(path, fps.unwrap_or(30.0))?,
-        MotionFormat::Npz => npz::read(path)?,
-        MotionFormat::BonesCsv => bones::read(path, fps.unwrap_or(120.0))?,
+        MotionFormat::G1Csv => g1csv::read(path, fps.unwrap_or(30.0)),
+        MotionFormat::Npz => npz::read(path),
+        MotionFormat::BonesCsv => bones::read(path, fps.unwrap_or(120.0)),
     };
-    Ok(m)
+    // a motion invalid as a whole is named by its file
+    m.map_err(|e| match e {
+        MotionError::Invalid { message, .. } => MotionError::Field {
+            file: path.to_path_buf(),
+            key: "motion".into(),
+            message,
+        },
+        other => other,
+    })
 }
 
 /// Writes a file atomically: to a temporary sibling, then renamed into place.

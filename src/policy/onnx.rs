@@ -259,8 +259,23 @@ impl OnnxPolicy {
         Self::from_bytes(path, &bytes)
     }
 
-    /// [`OnnxPolicy::load`] from bytes already read (`path` names them in errors).
+    /// [`OnnxPolicy::load`] from bytes already read (`path` names them in errors). A panic
+    /// inside tract on a malformed model is caught and reported as the file's error.
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self, PolicyError> {
+        std::panic::catch_unwind(|| Self::from_bytes_unguarded(path, bytes)).unwrap_or_else(|p| {
+            let message = p
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown".into());
+            Err(PolicyError::Onnx {
+                file: path.to_path_buf(),
+                message: format!("tract failed on the model (a malformed graph?): {message}"),
+            })
+        })
+    }
+
+    fn from_bytes_unguarded(path: &Path, bytes: &[u8]) -> Result<Self, PolicyError> {
         use_portable_kernels();
         let onnx_err = |message: String| PolicyError::Onnx {
             file: path.to_path_buf(),

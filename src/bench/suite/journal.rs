@@ -192,6 +192,15 @@ impl JournalState {
                 ))
             }
         };
+        if header.shard.count == 0
+            || header.shard.index == 0
+            || header.shard.index > header.shard.count
+        {
+            return Err(bad(
+                1,
+                format!("shard {}: expected 1 <= K <= N", header.shard),
+            ));
+        }
         if header.wbumi_journal != FORMAT {
             return Err(bad(
                 1,
@@ -518,5 +527,16 @@ mod tests {
         for bad in ["0/3", "4/3", "3", "a/3", "1/0", ""] {
             assert!(bad.parse::<Shard>().is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_header_with_an_impossible_slice_is_refused() {
+        let dir = std::env::temp_dir().join(format!("wbumi-journal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let header = r#"{"wbumi_journal":1,"suite":{"name":"x","scenarios":["a"],"variants":["ik"],"rollouts":1},"suite_files":[],"shard":{"index":1,"count":0},"jobs":4,"provenance":{"commit":null,"dirty":null,"inputs":{},"parameters":{}}}"#;
+        std::fs::write(dir.join(JOURNAL_FILE), format!("{header}\n{{\"job\":3}}\n")).unwrap();
+        let e = JournalState::read(&dir).unwrap_err().to_string();
+        assert!(e.contains("line 1") && e.contains("shard 1/0"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

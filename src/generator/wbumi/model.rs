@@ -40,6 +40,44 @@ pub struct DitConfig {
 }
 
 impl DitConfig {
+    /// Checks the sizes a checkpoint's configuration may have (a model this build can run,
+    /// of a size that fits in memory); the error is (field, what is wrong).
+    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+        let shipped = Self::small();
+        for (field, v, lo, hi) in [
+            ("depth", self.depth, 1, 64),
+            ("width", self.width, 1, 4096),
+            ("heads", self.heads, 1, 64),
+            ("mlp_ratio", self.mlp_ratio, 1, 16),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err((field, format!("must be in {lo}..={hi}, got {v}")));
+            }
+        }
+        if self.width % self.heads != 0 {
+            return Err((
+                "width",
+                format!("{} is not a multiple of heads = {}", self.width, self.heads),
+            ));
+        }
+        for (field, v, want) in [
+            ("body_tokens", self.body_tokens, shipped.body_tokens),
+            (
+                "context_tokens",
+                self.context_tokens,
+                shipped.context_tokens,
+            ),
+        ] {
+            if v != want {
+                return Err((
+                    field,
+                    format!("must be {want} (this build's windows), got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The configuration that ships: 4 blocks, width 128, 4 heads.
     pub fn small() -> Self {
         Self {

@@ -681,8 +681,17 @@ pub fn first_non_finite(varmap: &VarMap) -> candle_core::Result<Option<String>> 
 
 /// Loads a trained model: `dir/{model.safetensors, config.json}`.
 pub fn load(dir: &Path) -> Result<(Dit, Checkpoint), TrainError> {
-    let c: Checkpoint = read_json(&dir.join("config.json"))?;
-    let (model, mut varmap) = new_model(&c.options.config, 0)?;
+    let config = dir.join("config.json");
+    let c: Checkpoint = read_json(&config)?;
+    c.options.config.check().map_err(|(field, message)| {
+        file_err(&config, format!("options.config.{field}: {message}"))
+    })?;
+    let (model, mut varmap) = new_model(&c.options.config, 0).map_err(|e| {
+        file_err(
+            &config,
+            format!("options.config: the model cannot be built: {e}"),
+        )
+    })?;
     let weights = dir.join("model.safetensors");
     varmap.load(&weights).map_err(|e| {
         file_err(
