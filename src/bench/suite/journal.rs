@@ -18,6 +18,9 @@ use crate::bench::provenance::Provenance;
 /// The journal's file name in a results folder.
 pub const JOURNAL_FILE: &str = "journal.jsonl";
 
+/// The most rollouts a journal's suite may have (a bound on what a corrupted header can ask).
+const MAX_JOBS: usize = 100_000_000;
+
 /// The journal format this build writes and reads.
 const FORMAT: u32 = 1;
 
@@ -199,6 +202,15 @@ impl JournalState {
             return Err(bad(
                 1,
                 format!("shard {}: expected 1 <= K <= N", header.shard),
+            ));
+        }
+        if header.jobs > MAX_JOBS {
+            return Err(bad(
+                1,
+                format!(
+                    "jobs {}: more than a suite can have ({MAX_JOBS})",
+                    header.jobs
+                ),
             ));
         }
         if header.wbumi_journal != FORMAT {
@@ -537,6 +549,12 @@ mod tests {
         std::fs::write(dir.join(JOURNAL_FILE), format!("{header}\n{{\"job\":3}}\n")).unwrap();
         let e = JournalState::read(&dir).unwrap_err().to_string();
         assert!(e.contains("line 1") && e.contains("shard 1/0"), "{e}");
+        let huge = header
+            .replace(r#""count":0"#, r#""count":1"#)
+            .replace(r#""jobs":4"#, r#""jobs":1000000000000"#);
+        std::fs::write(dir.join(JOURNAL_FILE), format!("{huge}\n")).unwrap();
+        let e = JournalState::read(&dir).unwrap_err().to_string();
+        assert!(e.contains("jobs 1000000000000"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
