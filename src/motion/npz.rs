@@ -19,17 +19,22 @@ use super::npy::{NpyArray, NpyData};
 use super::{write_atomic, Motion, MotionError, ObjectTrack};
 use crate::robot::{G1_DOF, G1_JOINT_NAMES};
 
+/// An error of the key (array or entry) `key` of the npz `path`.
+fn field_error(path: &Path) -> impl Fn(&str, String) -> MotionError + '_ {
+    move |key, message| MotionError::Field {
+        file: path.to_path_buf(),
+        key: key.to_string(),
+        message,
+    }
+}
+
 /// Reads all arrays of an npz archive.
 pub fn read_arrays(path: &Path) -> Result<BTreeMap<String, NpyArray>, MotionError> {
     let file = std::fs::File::open(path).map_err(|source| MotionError::Io {
         file: path.to_path_buf(),
         source,
     })?;
-    let field = |key: &str, message: String| MotionError::Field {
-        file: path.to_path_buf(),
-        key: key.to_string(),
-        message,
-    };
+    let field = field_error(path);
     let mut zip = zip::ZipArchive::new(file)
         .map_err(|e| field("archive", format!("not a zip/npz archive: {e}")))?;
     let mut out = BTreeMap::new();
@@ -54,11 +59,7 @@ pub fn read_arrays(path: &Path) -> Result<BTreeMap<String, NpyArray>, MotionErro
 
 /// Writes arrays as an npz archive (stored, like `numpy.savez`), atomically.
 pub fn write_arrays(path: &Path, arrays: &BTreeMap<String, NpyArray>) -> Result<(), MotionError> {
-    let field = |key: &str, message: String| MotionError::Field {
-        file: path.to_path_buf(),
-        key: key.to_string(),
-        message,
-    };
+    let field = field_error(path);
     let mut buf = std::io::Cursor::new(Vec::new());
     {
         let mut zip = zip::ZipWriter::new(&mut buf);
@@ -131,11 +132,7 @@ fn root_in_joints_layout(
     arrays: &mut BTreeMap<String, NpyArray>,
     path: &Path,
 ) -> Result<RootAndJoints, MotionError> {
-    let field = |key: &str, message: String| MotionError::Field {
-        file: path.to_path_buf(),
-        key: key.to_string(),
-        message,
-    };
+    let field = field_error(path);
     if let Some(names) = arrays.get("joint_names").and_then(|a| a.strings()) {
         let expected: Vec<&str> = G1_JOINT_NAMES.to_vec();
         let got: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
@@ -188,11 +185,7 @@ fn body_root_layout(
     arrays: &mut BTreeMap<String, NpyArray>,
     path: &Path,
 ) -> Result<RootAndJoints, MotionError> {
-    let field = |key: &str, message: String| MotionError::Field {
-        file: path.to_path_buf(),
-        key: key.to_string(),
-        message,
-    };
+    let field = field_error(path);
     // where each file column goes in Unitree order
     let order: Vec<usize> = match arrays.get("joint_names").and_then(|a| a.strings()) {
         None => (0..G1_DOF).collect(),
@@ -308,11 +301,7 @@ fn body_root_layout(
 /// Reads a BeyondMimic / holosoma npz clip, in either layout (see the module).
 pub fn read(path: &Path) -> Result<Motion, MotionError> {
     let mut arrays = read_arrays(path)?;
-    let field = |key: &str, message: String| MotionError::Field {
-        file: path.to_path_buf(),
-        key: key.to_string(),
-        message,
-    };
+    let field = field_error(path);
     let fps_arr = arrays
         .get("fps")
         .ok_or_else(|| field("fps", "missing".into()))?;
