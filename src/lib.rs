@@ -17,6 +17,7 @@ pub mod ik;
 pub mod interface;
 pub mod log;
 pub mod motion;
+pub mod onnx;
 pub mod policy;
 pub mod robot;
 pub mod scenario;

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 /// (the README's layout says why each sits where it does).
 const LAYERS: &[&str] = &[
     "files",
+    "onnx",
     "robot",
     "motion",
     "ik",

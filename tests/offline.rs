@@ -78,7 +78,7 @@ fn both_protocols_give_labelled_rows_with_an_fid_interval() {
         let f = r.fid.expect("an FID with its interval");
         assert!(f.ci95_low <= f.ci95_high && f.fid >= 0.0, "{f:?}");
     }
-    let md = report_markdown(&[paper, long], 0.01);
+    let md = report_markdown(&[paper, long], 0.01, 1.0);
     assert!(
         md.contains("| wbumi: full, paper protocol (2 clips, 4 segments"),
         "{md}"

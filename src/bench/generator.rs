@@ -111,15 +111,18 @@ pub fn generator_latency(
         .map(|_| g.generate(&input).map(|o| o.wall_s * 1e3))
         .collect::<Result<_, _>>()?;
     ms.sort_by(f64::total_cmp);
-    let c = &g.checkpoint().options.config;
-    let flops = replan_flops(c, crate::generator::wbumi::infer::ODE_STEPS);
+    let checkpoint = g.checkpoint().ok_or_else(|| {
+        GeneratorError::Input(format!("{}: not a native checkpoint folder", dir.display()))
+    })?;
+    let c = &checkpoint.options.config;
+    let flops = replan_flops(c, g.sampling().euler_steps);
     let median_ms = ms[ms.len() / 2];
     Ok(LatencyRow {
         config: c.name.clone(),
         depth: c.depth,
         width: c.width,
         heads: c.heads,
-        parameters: g.checkpoint().parameters,
+        parameters: checkpoint.parameters,
         median_ms,
         min_ms: ms[0],
         flops,

@@ -94,6 +94,9 @@ pub struct OfflineRow {
     pub joint_rot_deg: f64,
     /// Global FK joint-position error (m).
     pub joint_pos_m: f64,
+    /// Hand jitter of the generated motion (mm per frame): the mean norm of the second
+    /// difference of the hand positions, both hands.
+    pub hand_jitter_mm: f64,
     /// FID of the generated segments against the clip's own frames there (the frozen
     /// encoder of [`crate::fid`]), with its bootstrap 95 % interval; `None` without an
     /// encoder or with fewer than 2 segments.
@@ -127,7 +130,7 @@ fn clip_figures(
     gt: &[Configuration],
     generated: &[Configuration],
     fps: f64,
-) -> Option<[f64; 6]> {
+) -> Option<[f64; 7]> {
     let links = |n: &str| model.link_index(n);
     let (hl, hr) = (links(g1_frames::LEFT_HAND)?, links(g1_frames::RIGHT_HAND)?);
     let (al, ar) = (
@@ -161,7 +164,7 @@ fn clip_figures(
         }
     }
     let mean = |v: &[f64]| metrics::aggregate::mean_over_frames("offline", v).ok();
-    let mut f = [0.0; 6];
+    let mut f = [0.0; 7];
     let mut slip = Vec::new();
     for h in 0..2 {
         f[0] += 0.5 * mean(&metrics::ee::position_error_cm(&hp[0][h], &hp[1][h]).ok()?)?;
@@ -183,6 +186,7 @@ fn clip_figures(
     let qb: Vec<Vec<f64>> = generated.iter().map(|c| c.q.clone()).collect();
     f[4] = mean(&metrics::pose::joint_rotation_error_deg(&qa, &qb).ok()?)?;
     f[5] = mean(&metrics::pose::fk_joint_position_error_m(&bodies[0], &bodies[1]).ok()?)?;
+    f[6] = 0.5 * (hand_jitter_mm(&hp[1][0])? + hand_jitter_mm(&hp[1][1])?);
     Some(f)
 }
 
@@ -290,7 +294,7 @@ pub fn evaluate(
         protocol,
         ..Default::default()
     };
-    let mut sums = [0.0; 6];
+    let mut sums = [0.0; 7];
     let mut foot_segments = 0usize;
     let (mut gen_set, mut gt_set) = (Vec::new(), Vec::new());
     let fail = |row: &mut OfflineRow, why: String| {
@@ -322,7 +326,7 @@ pub fn evaluate(
             let Some(f) = clip_figures(model, gt, &generated, fps) else {
                 continue;
             };
-            for k in 0..6 {
+            for k in 0..7 {
                 if k == 3 && f[k].is_nan() {
                     continue; // neither foot had a stance frame
                 }
@@ -366,12 +370,17 @@ pub fn evaluate(
     row.foot_vel_m_s = sums[3] / foot_segments.max(1) as f64;
     row.joint_rot_deg = sums[4] / n;
     row.joint_pos_m = sums[5] / n;
+    row.hand_jitter_mm = sums[6] / n;
     Ok(row)
 }
 
 /// The offline report in the paper's layout, with the paper's figures beside.
-pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
-    let mut s = String::from("| Condition | EE pos. (cm) | EE vel. (m/s) | EE orient. (deg) | Foot vel. (m/s) | Joint rot. (deg) | Joint pos. (m) | FID |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
+pub fn report_markdown(
+    rows: &[OfflineRow],
+    reference_foot_vel: f64,
+    reference_jitter_mm: f64,
+) -> String {
+    let mut s = String::from("| Condition | EE pos. (cm) | EE vel. (m/s) | EE orient. (deg) | Foot vel. (m/s) | Joint rot. (deg) | Joint pos. (m) | FID | Hand jitter (mm) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
         let protocol = match r.protocol {
             Protocol::Paper => "paper protocol",
@@ -383,21 +392,22 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
             String::new()
         };
         s.push_str(&format!(
-            "| wbumi: {}, {protocol} ({} clips, {} segments, {} frames{failed}) | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {} |\n",
+            "| wbumi: {}, {protocol} ({} clips, {} segments, {} frames{failed}) | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {} | {:.2} |\n",
             r.condition, r.clips, r.segments, r.frames, r.ee_pos_cm, r.ee_vel_m_s, r.ee_orient_deg, r.foot_vel_m_s, r.joint_rot_deg, r.joint_pos_m,
-            r.fid.map_or("n/a".into(), |f| format!("{:.4} [{:.4}, {:.4}]", f.fid, f.ci95_low, f.ci95_high))
+            r.fid.map_or("n/a".into(), |f| format!("{:.4} [{:.4}, {:.4}]", f.fid, f.ci95_low, f.ci95_high)),
+            r.hand_jitter_mm
         ));
     }
     s.push_str(&format!(
-        "| wbumi: reference motion | - | - | - | {reference_foot_vel:.4} | - | - | - |\n"
+        "| wbumi: reference motion | - | - | - | {reference_foot_vel:.4} | - | - | - | {reference_jitter_mm:.2} |\n"
     ));
     for (name, v) in PAPER_OFFLINE {
         s.push_str(&format!(
-            "| paper: {name} | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {:.4} |\n",
+            "| paper: {name} | {:.2} | {:.4} | {:.2} | {:.4} | {:.2} | {:.4} | {:.4} | - |\n",
             v[0], v[1], v[2], v[3], v[4], v[5], v[6]
         ));
     }
-    s.push_str("| paper: reference motion | - | - | - | 0.008 | - | - | - |\n");
+    s.push_str("| paper: reference motion | - | - | - | 0.008 | - | - | - | - |\n");
     s.push_str("\nFID: bootstrap 95 % interval in brackets (segments resampled 200 times, generated and reference together; bias-corrected: the resampled FIDs run high by a noisier mean, and that excess is taken off); two FIDs whose intervals overlap are not told apart by these clips.\n");
     let failed: Vec<String> = rows
         .iter()
@@ -413,6 +423,44 @@ pub fn report_markdown(rows: &[OfflineRow], reference_foot_vel: f64) -> String {
         s.push('\n');
     }
     s
+}
+
+/// Mean norm of the second difference of a hand's positions (mm per frame); `None` under 3
+/// frames.
+pub fn hand_jitter_mm(p: &[Vector3<f64>]) -> Option<f64> {
+    if p.len() < 3 {
+        return None;
+    }
+    let s: f64 = p
+        .windows(3)
+        .map(|w| (w[2] - 2.0 * w[1] + w[0]).norm())
+        .sum();
+    Some(1000.0 * s / (p.len() - 2) as f64)
+}
+
+/// Hand jitter of the reference clips themselves (mm per frame), after their history.
+pub fn reference_hand_jitter(model: &RobotModel, clips: &[ClipKinematics]) -> f64 {
+    let (Some(hl), Some(hr)) = (
+        model.link_index(g1_frames::LEFT_HAND),
+        model.link_index(g1_frames::RIGHT_HAND),
+    ) else {
+        return f64::NAN;
+    };
+    let mut s = 0.0;
+    let mut n = 0;
+    for c in clips {
+        for l in [hl, hr] {
+            let p: Vec<Vector3<f64>> = c.frames[HISTORY.min(c.frames.len())..]
+                .iter()
+                .map(|f| model.forward_kinematics(f).poses[l].translation.vector)
+                .collect();
+            if let Some(j) = hand_jitter_mm(&p) {
+                s += j;
+                n += 1;
+            }
+        }
+    }
+    s / n.max(1) as f64
 }
 
 /// Foot velocity of the reference clips themselves (m/s), the table's last row.

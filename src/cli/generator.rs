@@ -99,6 +99,14 @@ pub struct TrainGeneratorArgs {
     /// schedule of --steps steps; its loss log is continued).
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Decay of the exponential moving average of the weights that the checkpoint holds
+    /// (e.g. 0.999); 0: none.
+    #[arg(long, default_value_t = 0.0)]
+    ema: f64,
+    /// Gaussian σ (frames) of the local-linear fit of the clean estimate at every Euler step
+    /// that the checkpoint samples with; 0: none.
+    #[arg(long, default_value_t = 0.0)]
+    smoothing_frames: f64,
 }
 
 #[derive(Subcommand)]
@@ -163,9 +171,13 @@ pub struct OfflineArgs {
     /// Frame rate of CSV clips.
     #[arg(long, default_value_t = 60.0)]
     csv_fps: f64,
-    /// Checkpoint folder (default: models/generator/small).
+    /// Checkpoint folder, or a velocity-field ONNX file (default: models/generator/small).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// The training manifest whose category split is evaluated (default: the checkpoint
+    /// folder's `manifest.json`; for an ONNX file, the shipped checkpoint's).
+    #[arg(long)]
+    manifest: Option<PathBuf>,
     /// At most this many clips (spread over the split).
     #[arg(long, default_value_t = 40)]
     max_clips: usize,
@@ -238,6 +250,7 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         split,
         csv_fps,
         checkpoint,
+        manifest,
         max_clips,
         max_seconds,
         out,
@@ -253,8 +266,15 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         .into_iter()
         .map(|c| (c.category, c.motion))
         .collect();
-    let manifest: serde_json::Value =
-        wbumi::generator::wbumi::train::read_json(&dir.join("manifest.json"))?;
+    let is_onnx = dir.extension().is_some_and(|e| e == "onnx");
+    let manifest = manifest.unwrap_or_else(|| {
+        if is_onnx {
+            wbumi::generator::wbumi::default_checkpoint_dir().join("manifest.json")
+        } else {
+            dir.join("manifest.json")
+        }
+    });
+    let manifest: serde_json::Value = wbumi::generator::wbumi::train::read_json(&manifest)?;
     let splits = offline::checkpoint_splits(&manifest).context("manifest.json has no splits")?;
     let chosen = offline::split_clips(&model, &clips, &splits, &split, max_clips, max_seconds);
     if !chosen.unknown.is_empty() {
@@ -317,13 +337,16 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
         }
     }
     let reference = offline::reference_foot_velocity(&model, &kin, wbumi::generator::FPS);
+    let reference_jitter = offline::reference_hand_jitter(&model, &kin);
+    let g_sampling = WbumiGenerator::load(&dir, &model, true)?.sampling();
     let checkpoint = wbumi::bench::provenance::relative_path(&dir);
-    let doc = serde_json::json!({"split": split, "categories": held, "clips": kin.len(), "max_seconds": max_seconds, "checkpoint": checkpoint, "checkpoint_sha256": wbumi::bench::provenance::file_sha256(&dir.join("model.safetensors")), "rows": rows, "reference_foot_vel_m_s": reference});
-    let table = offline::report_markdown(&rows, reference);
+    let doc = serde_json::json!({"split": split, "categories": held, "clips": kin.len(), "max_seconds": max_seconds, "checkpoint": checkpoint, "checkpoint_sha256": wbumi::bench::provenance::file_sha256(&if is_onnx { dir.clone() } else { dir.join("model.safetensors") }), "rows": rows, "reference_foot_vel_m_s": reference, "reference_hand_jitter_mm": reference_jitter, "sampling": g_sampling});
+    let table = offline::report_markdown(&rows, reference, reference_jitter);
     if let Some(o) = &out {
         let md = format!(
-            "# wbumi offline: split `{split}` (categories {held:?})\n\nConditioned on each clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{checkpoint}` (model.safetensors sha256 `{}`). Two protocols, labelled per row: the paper's (at every primitive boundary, two primitives from the clip's own H = 8 frames of history; each window a segment) and a long rollout (one autoregressive rollout per clip from its first H frames, each primitive's history the previous generation). EE, joint and foot figures as the paper's Table `tab:offline` (foot velocity: horizontal ankle speed in the generated motion's inferred contact, the paper's rule: ankle below 8 cm and slower than 0.1 m/s in 3-D), averaged over segments; FID of the generated segments against the clip's own frames there under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
+            "# wbumi offline: split `{split}` (categories {held:?})\n\nConditioned on each clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{checkpoint}` ({} sha256 `{}`). Two protocols, labelled per row: the paper's (at every primitive boundary, two primitives from the clip's own H = 8 frames of history; each window a segment) and a long rollout (one autoregressive rollout per clip from its first H frames, each primitive's history the previous generation). EE, joint and foot figures as the paper's Table `tab:offline` (foot velocity: horizontal ankle speed in the generated motion's inferred contact, the paper's rule: ankle below 8 cm and slower than 0.1 m/s in 3-D), averaged over segments; FID of the generated segments against the clip's own frames there under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
             kin.len(),
+            if is_onnx { "file" } else { "model.safetensors" },
             doc["checkpoint_sha256"].as_str().unwrap_or("")
         );
         wbumi::motion::write_atomic(&o.join("REPORT.md"), md.as_bytes())?;
@@ -498,6 +521,8 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
         accel_weight,
         pair_share,
         init,
+        ema,
+        smoothing_frames,
     } = args;
     use wbumi::generator::wbumi::{data as wd, model::DitConfig, train as wt};
     let (model, _) = crate::cli::load_default()?;
@@ -547,6 +572,11 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
         accel_weight,
         pair_share,
         init_from: init.as_ref().map(|d| d.display().to_string()),
+        ema,
+        sampling: wbumi::generator::wbumi::sampling::SamplingSettings {
+            smoothing_frames,
+            ..Default::default()
+        },
         ..Default::default()
     };
     let train_set = wt::TrainSet {

@@ -101,6 +101,35 @@ pub enum PolicyError {
     },
 }
 
+impl From<crate::onnx::OnnxError> for PolicyError {
+    fn from(e: crate::onnx::OnnxError) -> Self {
+        use crate::onnx::OnnxError as E;
+        match e {
+            E::Io { file, message } => Self::Io { file, message },
+            E::Onnx { file, message } => Self::Onnx { file, message },
+            E::Shape {
+                file,
+                tensor,
+                message,
+            } => Self::Shape {
+                file,
+                tensor,
+                message,
+            },
+            E::Inference { file, message } => Self::Inference { file, message },
+            E::NonFinite {
+                file,
+                tensor,
+                index,
+            } => Self::NonFinite {
+                file,
+                tensor,
+                index,
+            },
+        }
+    }
+}
+
 /// The G1 pose the holosoma policies are relative to (their `default_dof_angles`, from the
 /// package's `config/config_values/robot.py`), by joint name; joints not listed are 0.
 pub const HOLOSOMA_G1_DEFAULT_POSE: [(&str, f64); 14] = [

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 /// `../shared/<marker>`'s parent folder `../shared` if `marker` exists there; otherwise
 /// `None` with a "skipped" line, or a panic when `WBUMI_REQUIRE_SHARED` is set (as `.ci/run`
 /// does), which turns missing reference material into a failure.
+#[allow(dead_code)]
 pub fn shared_with(marker: &str) -> Option<PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
     if dir.join(marker).exists() {
@@ -18,4 +19,47 @@ pub fn shared_with(marker: &str) -> Option<PathBuf> {
     }
     eprintln!("skipped: {} not found", dir.join(marker).display());
     None
+}
+
+/// Shortened copies of two shipped scenarios (2 s each) in a temporary folder.
+#[allow(dead_code)]
+pub fn short_scenarios(dir: &std::path::Path) -> Vec<String> {
+    std::fs::create_dir_all(dir).unwrap();
+    ["drawer_close", "ball_toss"]
+        .iter()
+        .map(|name| {
+            let text = std::fs::read_to_string(
+                wbumi::scenario::scenario_dir().join(format!("{name}.toml")),
+            )
+            .unwrap();
+            let mut s = wbumi::scenario::Scenario::from_toml_str(&text, std::path::Path::new(name))
+                .unwrap();
+            let old = format!("duration_s = {}", s.duration_s);
+            assert!(text.contains(&old), "{name}: {old}");
+            // keep keyframes and events inside the shorter duration
+            let keep_t = 1.9;
+            let mut out = String::new();
+            let mut skip = false;
+            for block in text.split("\n[[") {
+                let is_timed = block.starts_with("keyframes]]") || block.starts_with("gripper]]");
+                let t = block.lines().find_map(|l| {
+                    l.strip_prefix("t = ")
+                        .map(|v| v.trim().parse::<f64>().unwrap())
+                });
+                skip = is_timed && t.is_some_and(|t| t > keep_t);
+                if !skip {
+                    if !out.is_empty() {
+                        out.push_str("\n[[");
+                    }
+                    out.push_str(block);
+                }
+            }
+            let _ = skip;
+            let out = out.replace(&old, "duration_s = 2.0");
+            s.duration_s = 2.0;
+            let path = dir.join(format!("{name}.toml"));
+            std::fs::write(&path, out).unwrap();
+            path.display().to_string()
+        })
+        .collect()
 }

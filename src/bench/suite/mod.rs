@@ -553,7 +553,11 @@ pub fn suite_provenance(
         .collect();
     checkpoints.dedup();
     for dir in &checkpoints {
-        p.add_dir(dir);
+        if dir.is_file() {
+            p.add_file(dir); // a velocity-field ONNX file
+        } else {
+            p.add_dir(dir);
+        }
     }
     if !checkpoints.is_empty() {
         p.add_parameters(

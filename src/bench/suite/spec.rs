@@ -134,7 +134,8 @@ pub struct VariantSpec {
     /// Column label (default: the name).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub label: Option<String>,
-    /// Generator checkpoint folder (learned bases only).
+    /// Generator checkpoint folder, or a velocity-field ONNX file (`.onnx`, the interface of
+    /// [`crate::generator::wbumi::onnx`]) (learned bases only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkpoint: Option<PathBuf>,
     /// Measured-state feedback into the generator history.
@@ -178,7 +179,14 @@ impl VariantSpec {
                     format!("\"{}\" runs no learned generator", self.base),
                 ));
             }
-            if !dir.join("config.json").is_file() {
+            let onnx = dir.extension().is_some_and(|e| e == "onnx");
+            if onnx && !dir.is_file() {
+                return Err((
+                    "checkpoint",
+                    format!("{}: no such velocity-field ONNX file", dir.display()),
+                ));
+            }
+            if !onnx && !dir.join("config.json").is_file() {
                 return Err((
                     "checkpoint",
                     format!(

@@ -12,11 +12,14 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use super::data::Standardizer;
 use super::data::{
     context_rows, encode_oracle, history_ankles_and_contacts, OracleMode, ALIGNED, CONTEXT,
 };
+use super::onnx::OnnxVelocityField;
 use super::repr::{decode_body, encode_body, encode_ee, Anchor, BODY_DIM};
 use super::sampler::Sampler;
+use super::sampling::{integrate, SamplingSettings};
 use super::train::{history_mask, load, Checkpoint};
 use crate::generator::{
     EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, HISTORY, LOOK_AHEAD,
@@ -24,19 +27,29 @@ use crate::generator::{
 };
 use crate::robot::{g1_frames, Configuration, RobotModel};
 
-/// Euler steps per primitive (paper: 8).
-pub const ODE_STEPS: usize = 8;
+pub use super::sampling::ODE_STEPS;
 
 /// The folder of the shipped checkpoint (`models/generator/small`).
 pub fn default_checkpoint_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/generator/small")
 }
 
+/// The velocity field a [`WbumiGenerator`] integrates.
+enum Field {
+    /// The native DiT in its sampling form (the checkpoint's DiT at the Euler grid's times).
+    Native(Box<Sampler>),
+    /// A bring-your-own ONNX file.
+    Onnx(Box<OnnxVelocityField>),
+}
+
 /// The learned WB-UMI generator.
 pub struct WbumiGenerator {
-    /// The model in its sampling form (the checkpoint's DiT at the Euler grid's times).
-    sampler: Sampler,
-    checkpoint: Checkpoint,
+    field: Field,
+    /// The native checkpoint's figures (none for an ONNX file).
+    checkpoint: Option<Checkpoint>,
+    standardizer: Standardizer,
+    oracle: bool,
+    sampling: SamplingSettings,
     robot: RobotModel,
     ankles: [usize; 2],
     /// Whether the look-ahead context is given (false: the no-look-ahead variant, the
@@ -46,20 +59,41 @@ pub struct WbumiGenerator {
 }
 
 impl WbumiGenerator {
-    /// Loads the checkpoint in `dir` for `robot`.
-    pub fn load(dir: &Path, robot: &RobotModel, look_ahead: bool) -> Result<Self, GeneratorError> {
-        let (model, checkpoint) = load(dir).map_err(|e| {
-            GeneratorError::Input(format!("WB-UMI checkpoint {}: {e}", dir.display()))
-        })?;
+    /// Loads the checkpoint folder, or the velocity-field ONNX file (a `.onnx` path, see
+    /// [`super::onnx`]), at `path` for `robot`.
+    pub fn load(path: &Path, robot: &RobotModel, look_ahead: bool) -> Result<Self, GeneratorError> {
+        let (field, checkpoint, standardizer, oracle, sampling) =
+            if path.extension().is_some_and(|e| e == "onnx") {
+                let f = OnnxVelocityField::load(path)
+                    .map_err(|e| GeneratorError::Input(format!("WB-UMI velocity field: {e}")))?;
+                let (st, oracle, sampling) = (f.standardizer.clone(), f.oracle, f.sampling);
+                (Field::Onnx(Box::new(f)), None, st, oracle, sampling)
+            } else {
+                let (model, c) = load(path).map_err(|e| {
+                    GeneratorError::Input(format!("WB-UMI checkpoint {}: {e}", path.display()))
+                })?;
+                let sampler = Sampler::new(&model, c.sampling.euler_steps).map_err(Self::err)?;
+                let (st, oracle, sampling) =
+                    (c.standardizer.clone(), c.options.config.oracle, c.sampling);
+                (
+                    Field::Native(Box::new(sampler)),
+                    Some(c),
+                    st,
+                    oracle,
+                    sampling,
+                )
+            };
         let link = |n: &str| {
             robot
                 .link_index(n)
                 .ok_or_else(|| GeneratorError::Input(format!("model has no frame {n}")))
         };
-        let sampler = Sampler::new(&model, ODE_STEPS).map_err(Self::err)?;
         Ok(Self {
-            sampler,
+            field,
             checkpoint,
+            standardizer,
+            oracle,
+            sampling,
             robot: robot.clone(),
             ankles: [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?],
             look_ahead,
@@ -71,9 +105,14 @@ impl WbumiGenerator {
         })
     }
 
-    /// The checkpoint's figures.
-    pub fn checkpoint(&self) -> &Checkpoint {
-        &self.checkpoint
+    /// The native checkpoint's figures (none for an ONNX velocity field).
+    pub fn checkpoint(&self) -> Option<&Checkpoint> {
+        self.checkpoint.as_ref()
+    }
+
+    /// How primitives are integrated.
+    pub fn sampling(&self) -> SamplingSettings {
+        self.sampling
     }
 
     fn err(e: candle_core::Error) -> GeneratorError {
@@ -93,7 +132,7 @@ impl WbumiGenerator {
 
     /// Whether the checkpoint takes the oracle root / feet conditions.
     pub fn has_oracle_inputs(&self) -> bool {
-        self.checkpoint.options.config.oracle
+        self.oracle
     }
 
     /// [`Self::primitive`] with the oracle conditions (offline evaluation): `oracle` holds
@@ -111,7 +150,7 @@ impl WbumiGenerator {
                 "this checkpoint was trained without oracle inputs".into(),
             ));
         }
-        let st = &self.checkpoint.standardizer;
+        let st = &self.standardizer;
         let dev = Device::Cpu;
         let anchor = Anchor::of(&history[0].base);
         // history contacts from FK (ankle height and speed at 30 Hz)
@@ -126,9 +165,12 @@ impl WbumiGenerator {
             }
             _ => (Vec::new(), OracleMode::None),
         };
-        let cfg = &self.checkpoint.options.config;
-        let cd = cfg.cond_dim();
-        let mut ctx = st.condition(&ee_rows, &oracle_rows, mode, cfg.oracle);
+        let cd = if self.oracle {
+            super::data::COND_DIM_ORACLE
+        } else {
+            super::repr::EE_DIM
+        };
+        let mut ctx = st.condition(&ee_rows, &oracle_rows, mode, self.oracle);
         if !self.look_ahead {
             for v in &mut ctx[ALIGNED * cd..] {
                 *v = 0.0;
@@ -144,22 +186,46 @@ impl WbumiGenerator {
         let noise: Vec<f32> = (0..nf * BODY_DIM)
             .map(|_| Distribution::<f64>::sample(&StandardNormal, &mut rng) as f32)
             .collect();
-        let mut z_f = Tensor::from_vec(noise, (nf, BODY_DIM), &dev).map_err(Self::err)?;
+        let z_f = Tensor::from_vec(noise, (nf, BODY_DIM), &dev).map_err(Self::err)?;
         let mask = history_mask(1, &dev)
             .and_then(|m| Ok(m.get(0)?))
             .map_err(|e| GeneratorError::Input(e.to_string()))?;
-        // the cross-attention keys and values and the condition's input projection are the
-        // same for all Euler steps of the primitive
-        let prep = self
-            .sampler
-            .prepare(&ee_t, &mask, &ctx_t)
-            .map_err(Self::err)?;
-        for k in 0..ODE_STEPS {
-            let z = Tensor::cat(&[&hist_t, &z_f], 0).map_err(Self::err)?;
-            let v = self.sampler.velocity(&prep, &z, k).map_err(Self::err)?;
-            let v_f = v.narrow(0, HISTORY, nf).map_err(Self::err)?;
-            z_f = (z_f + (v_f / ODE_STEPS as f64).map_err(Self::err)?).map_err(Self::err)?;
+        let z_f = match &self.field {
+            Field::Native(sampler) => {
+                // the cross-attention keys and values and the condition's input projection
+                // are the same for all Euler steps of the primitive
+                let prep = sampler.prepare(&ee_t, &mask, &ctx_t).map_err(Self::err)?;
+                integrate(&self.sampling, &hist_t, z_f, &mut |z, k| {
+                    sampler.velocity(&prep, z, k)
+                })
+            }
+            Field::Onnx(f) => {
+                let flat = |t: &Tensor| t.flatten_all().and_then(|t| t.to_vec1::<f32>());
+                let (cond, m, c) = (
+                    flat(&ee_t).map_err(Self::err)?,
+                    flat(&mask).map_err(Self::err)?,
+                    flat(&ctx_t).map_err(Self::err)?,
+                );
+                let steps = self.sampling.euler_steps;
+                let mut failure = None;
+                let r = integrate(&self.sampling, &hist_t, z_f, &mut |z, k| {
+                    let tau = k as f32 / steps as f32;
+                    match f.velocity(&flat(z)?, &cond, &m, &c, tau) {
+                        Ok(v) => Tensor::from_vec(v, (ALIGNED, BODY_DIM), &Device::Cpu),
+                        Err(e) => {
+                            let message = e.to_string();
+                            failure = Some(e);
+                            Err(candle_core::Error::Msg(message))
+                        }
+                    }
+                });
+                if let Some(e) = failure {
+                    return Err(GeneratorError::Input(format!("WB-UMI velocity field: {e}")));
+                }
+                r
+            }
         }
+        .map_err(Self::err)?;
         let flat: Vec<f32> = z_f
             .flatten_all()
             .and_then(|t| t.to_vec1())

@@ -77,6 +77,14 @@ pub struct TrainOptions {
     /// there).
     #[serde(default)]
     pub init_steps: usize,
+    /// Decay of the exponential moving average of the weights (e.g. 0.999) that
+    /// `model.safetensors` holds and validation uses (the raw weights go to
+    /// `raw.safetensors` for `--resume`); 0: no average.
+    #[serde(default)]
+    pub ema: f64,
+    /// The sampling settings the checkpoint is written with.
+    #[serde(default)]
+    pub sampling: super::sampling::SamplingSettings,
 }
 
 impl Default for TrainOptions {
@@ -94,6 +102,8 @@ impl Default for TrainOptions {
             pair_share: 0.0,
             init_from: None,
             init_steps: 0,
+            ema: 0.0,
+            sampling: Default::default(),
         }
     }
 }
@@ -113,6 +123,9 @@ pub struct Checkpoint {
     pub final_val_fm: Option<f64>,
     /// Parameters.
     pub parameters: usize,
+    /// How primitives are integrated (Euler steps, smoothing of the clean estimate).
+    #[serde(default)]
+    pub sampling: super::sampling::SamplingSettings,
 }
 
 /// Tensors of a batch of windows.
@@ -326,9 +339,18 @@ pub fn train(
     };
     let mut start = 0;
     let weights = out.join("model.safetensors");
+    let raw_weights = out.join(RAW_WEIGHTS);
+    let mut ema = None;
     if resume && weights.exists() {
-        varmap.load(&weights)?;
         let c: Checkpoint = read_json(&out.join("config.json"))?;
+        if c.options.ema > 0.0 && raw_weights.exists() {
+            // the average in model.safetensors, the optimized weights beside it
+            varmap.load(&weights)?;
+            ema = Some(WeightAverage::of(&varmap, opts.ema, c.steps_done)?);
+            varmap.load(&raw_weights)?;
+        } else {
+            varmap.load(&weights)?;
+        }
         start = c.steps_done;
         rows = read_loss_csv(&out.join("loss.csv"));
     }
@@ -338,6 +360,9 @@ pub fn train(
         ..Default::default()
     };
     let mut opt = AdamW::new(varmap.all_vars(), params)?;
+    if opts.ema > 0.0 && ema.is_none() {
+        ema = Some(WeightAverage::of(&varmap, opts.ema, 0)?);
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x7f4a_7c15 ^ start as u64);
     let mut last = (0.0, None);
     for step in start..opts.steps {
@@ -354,6 +379,9 @@ pub fn train(
         )?;
         let total = &terms.total;
         opt.backward_step(total)?;
+        if let Some(a) = &mut ema {
+            a.update(&varmap)?;
+        }
         let scalar = |t: &Tensor| -> Result<f64, TrainError> { Ok(t.to_scalar::<f32>()? as f64) };
         let tv = scalar(total)?;
         if !tv.is_finite() {
@@ -363,7 +391,10 @@ pub fn train(
         }
         let log = step % 50 == 0 || step + 1 == opts.steps;
         let val_fm = if log {
-            validation_fm(&model, val, &st, &opts)?
+            match &ema {
+                Some(a) => validation_fm(&a.model(&opts.config)?, val, &st, &opts)?,
+                None => validation_fm(&model, val, &st, &opts)?,
+            }
         } else {
             None
         };
@@ -385,7 +416,16 @@ pub fn train(
         }
         rows.push(row);
         if (step + 1) % 500 == 0 || step + 1 == opts.steps {
-            save(&varmap, &model, &opts, &st, step + 1, last, &rows, out)?;
+            save(
+                &varmap,
+                ema.as_ref(),
+                &opts,
+                &st,
+                step + 1,
+                last,
+                &rows,
+                out,
+            )?;
         }
     }
     crate::motion::write_atomic(&out.join("loss.svg"), loss_plot_svg(&rows).as_bytes())
@@ -566,9 +606,60 @@ pub fn loss_plot_svg(rows: &[LossRow]) -> String {
     )
 }
 
+/// The optimized weights of a run with a weight average (`model.safetensors` holds the
+/// average).
+pub const RAW_WEIGHTS: &str = "raw.safetensors";
+
+/// The exponential moving average of a model's weights, its decay warmed up as
+/// `min(decay, (1 + t) / (10 + t))` over the `t` updates so far.
+pub struct WeightAverage {
+    decay: f64,
+    updates: usize,
+    tensors: std::collections::HashMap<String, Tensor>,
+}
+
+impl WeightAverage {
+    /// Starts at the current weights of `varmap`, as after `updates` updates.
+    pub fn of(varmap: &VarMap, decay: f64, updates: usize) -> candle_core::Result<Self> {
+        let data = varmap.data().lock().expect("var map lock");
+        let tensors = data
+            .iter()
+            .map(|(k, v)| Ok((k.clone(), v.as_tensor().detach().copy()?)))
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Self {
+            decay,
+            updates,
+            tensors,
+        })
+    }
+
+    /// Moves the average toward the current weights.
+    pub fn update(&mut self, varmap: &VarMap) -> candle_core::Result<()> {
+        let t = self.updates as f64;
+        let d = self.decay.min((1.0 + t) / (10.0 + t));
+        self.updates += 1;
+        let data = varmap.data().lock().expect("var map lock");
+        for (k, v) in data.iter() {
+            if let Some(a) = self.tensors.get_mut(k) {
+                *a = ((&*a * d)? + (v.as_tensor().detach() * (1.0 - d))?)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A model with the averaged weights.
+    pub fn model(&self, config: &DitConfig) -> candle_core::Result<Dit> {
+        Dit::new(
+            config,
+            candle_nn::VarBuilder::from_tensors(self.tensors.clone(), DType::F32, &Device::Cpu),
+        )
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn save(
     varmap: &VarMap,
-    model: &Dit,
+    ema: Option<&WeightAverage>,
     opts: &TrainOptions,
     st: &Standardizer,
     steps_done: usize,
@@ -578,9 +669,17 @@ fn save(
 ) -> Result<(), TrainError> {
     let weights = out.join("model.safetensors");
     let tmp = out.join("model.safetensors.tmp");
-    varmap.save(&tmp)?;
+    match ema {
+        Some(a) => {
+            let raw = out.join(RAW_WEIGHTS);
+            let raw_tmp = out.join("raw.safetensors.tmp");
+            varmap.save(&raw_tmp)?;
+            std::fs::rename(&raw_tmp, &raw).map_err(|e| file_err(&raw, e))?;
+            candle_core::safetensors::save(&a.tensors, &tmp)?;
+        }
+        None => varmap.save(&tmp)?,
+    }
     std::fs::rename(&tmp, &weights).map_err(|e| file_err(&weights, e))?;
-    let _ = model;
     let c = Checkpoint {
         options: opts.clone(),
         standardizer: st.clone(),
@@ -588,6 +687,7 @@ fn save(
         final_train_fm: last.0,
         final_val_fm: last.1,
         parameters: Dit::parameter_count(varmap),
+        sampling: opts.sampling,
     };
     let json = serde_json::to_vec_pretty(&c).expect("checkpoint serializes");
     crate::motion::write_atomic(&out.join("config.json"), &json).map_err(|e| file_err(out, e))?;
@@ -662,7 +762,8 @@ pub fn write_untrained(config: &DitConfig, dir: &Path) -> Result<(), TrainError>
         steps: 0,
         ..Default::default()
     };
-    save(&varmap, &model, &opts, &st, 0, (0.0, None), &[], dir)
+    let _ = model;
+    save(&varmap, None, &opts, &st, 0, (0.0, None), &[], dir)
 }
 
 /// The name of the first variable (sorted) of `varmap` that holds a NaN or infinite value.
@@ -686,6 +787,9 @@ pub fn load(dir: &Path) -> Result<(Dit, Checkpoint), TrainError> {
     c.options.config.check().map_err(|(field, message)| {
         file_err(&config, format!("options.config.{field}: {message}"))
     })?;
+    c.sampling
+        .check()
+        .map_err(|(field, message)| file_err(&config, format!("sampling.{field}: {message}")))?;
     let (model, mut varmap) = new_model(&c.options.config, 0).map_err(|e| {
         file_err(
             &config,
