@@ -226,3 +226,73 @@ fn a_training_set_splits_by_category_and_says_so() {
     assert_eq!(train_clips.len(), in_train);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The shipped checkpoint's sampling settings, each switched off in turn: EE guidance brings
+/// the hands to their targets (the network alone misses them by centimetres), the smoothing
+/// of the clean estimate takes the jitter out.
+#[test]
+fn ee_guidance_and_smoothing_each_do_what_they_say() {
+    use wbumi::generator::wbumi::sampling::SamplingSettings;
+    let (model, _) = load_g1().unwrap();
+    let kin = clips(150);
+    let shipped = default_checkpoint_dir();
+    let base: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped.join("config.json")).unwrap())
+            .unwrap();
+    let settings: SamplingSettings = serde_json::from_value(base["sampling"].clone()).unwrap();
+    assert!(settings.ee_guidance > 0.0 && settings.smoothing_frames > 0.0);
+    let run = |sampling: SamplingSettings, name: &str| {
+        let dir = std::env::temp_dir().join(format!("wbumi-offline-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut c = base.clone();
+        c["sampling"] = serde_json::to_value(sampling).unwrap();
+        std::fs::write(dir.join("config.json"), c.to_string()).unwrap();
+        std::fs::copy(
+            shipped.join("model.safetensors"),
+            dir.join("model.safetensors"),
+        )
+        .unwrap();
+        let g = WbumiGenerator::load(&dir, &model, true).unwrap();
+        let r = evaluate(
+            &model,
+            &g,
+            &kin,
+            "full",
+            OracleMode::None,
+            Protocol::Long,
+            None,
+            FPS,
+        )
+        .unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        r
+    };
+    let full = run(settings, "shipped");
+    let unguided = run(
+        SamplingSettings {
+            ee_guidance: 0.0,
+            ..settings
+        },
+        "unguided",
+    );
+    let raw = run(
+        SamplingSettings {
+            ee_guidance: 0.0,
+            smoothing_frames: 0.0,
+            ..settings
+        },
+        "raw",
+    );
+    assert!(
+        full.ee_pos_cm < 0.6 * unguided.ee_pos_cm,
+        "guided {} cm, unguided {} cm",
+        full.ee_pos_cm,
+        unguided.ee_pos_cm
+    );
+    assert!(
+        unguided.hand_jitter_mm < 0.5 * raw.hand_jitter_mm,
+        "smoothed {} mm, raw {} mm",
+        unguided.hand_jitter_mm,
+        raw.hand_jitter_mm
+    );
+}

@@ -579,6 +579,12 @@ fn train_generator(args: TrainGeneratorArgs) -> Result<()> {
         },
         ..Default::default()
     };
+    if let Err((field, message)) = opts.sampling.check() {
+        bail!("--smoothing-frames: sampling.{field} {message}");
+    }
+    if !(0.0..1.0).contains(&opts.ema) {
+        bail!("--ema: must be in [0, 1), got {}", opts.ema);
+    }
     let train_set = wt::TrainSet {
         train,
         val,

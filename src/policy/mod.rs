@@ -29,22 +29,10 @@ pub use trackers::{LocoPolicyTracker, TrackPolicyTracker, VelocityCommand};
 /// Errors from reading, checking or running a policy file.
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
-    /// The file cannot be read.
-    #[error("{file}: {message}")]
-    Io {
-        /// The file.
-        file: PathBuf,
-        /// What failed.
-        message: String,
-    },
-    /// The file is not a model tract can run.
-    #[error("{file}: {message}")]
-    Onnx {
-        /// The file.
-        file: PathBuf,
-        /// What is wrong.
-        message: String,
-    },
+    /// The file cannot be read, is not a model tract can run, has a tensor of another shape,
+    /// or its inference failed or returned a NaN.
+    #[error(transparent)]
+    Onnx(#[from] crate::onnx::OnnxError),
     /// A metadata entry is missing or malformed.
     #[error("{file}: metadata {key}: {message}")]
     Metadata {
@@ -55,16 +43,6 @@ pub enum PolicyError {
         /// What is wrong.
         message: String,
     },
-    /// An input or output does not have the shape or type wbumi needs.
-    #[error("{file}: tensor {tensor}: {message}")]
-    Shape {
-        /// The file.
-        file: PathBuf,
-        /// The tensor's name.
-        tensor: String,
-        /// What differs.
-        message: String,
-    },
     /// The policy's joints do not map onto the robot's.
     #[error("{file}: {message}")]
     Joints {
@@ -72,24 +50,6 @@ pub enum PolicyError {
         file: PathBuf,
         /// What differs.
         message: String,
-    },
-    /// Inference failed.
-    #[error("{file}: inference: {message}")]
-    Inference {
-        /// The file.
-        file: PathBuf,
-        /// What failed.
-        message: String,
-    },
-    /// The policy returned a NaN or infinity.
-    #[error("{file}: output {tensor}[{index}] is not finite")]
-    NonFinite {
-        /// The file.
-        file: PathBuf,
-        /// The output's name.
-        tensor: String,
-        /// The first non-finite element.
-        index: usize,
     },
     /// A vendored file is missing or altered.
     #[error("{file}: {message}")]
@@ -99,35 +59,6 @@ pub enum PolicyError {
         /// What is wrong, with the expected hash.
         message: String,
     },
-}
-
-impl From<crate::onnx::OnnxError> for PolicyError {
-    fn from(e: crate::onnx::OnnxError) -> Self {
-        use crate::onnx::OnnxError as E;
-        match e {
-            E::Io { file, message } => Self::Io { file, message },
-            E::Onnx { file, message } => Self::Onnx { file, message },
-            E::Shape {
-                file,
-                tensor,
-                message,
-            } => Self::Shape {
-                file,
-                tensor,
-                message,
-            },
-            E::Inference { file, message } => Self::Inference { file, message },
-            E::NonFinite {
-                file,
-                tensor,
-                index,
-            } => Self::NonFinite {
-                file,
-                tensor,
-                index,
-            },
-        }
-    }
 }
 
 /// The G1 pose the holosoma policies are relative to (their `default_dof_angles`, from the

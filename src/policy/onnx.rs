@@ -189,7 +189,7 @@ impl OnnxPolicy {
     /// or cannot be run by tract.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, PolicyError> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| PolicyError::Io {
+        let bytes = std::fs::read(path).map_err(|e| crate::onnx::OnnxError::Io {
             file: path.to_path_buf(),
             message: e.to_string(),
         })?;

@@ -155,11 +155,12 @@ impl LocoPolicyTracker {
         policy.expect_tensor(false, "actor_obs", &[1, 3 * n + 13])?;
         policy.expect_tensor(true, "action", &[1, n])?;
         if policy.inputs.len() != 1 {
-            return Err(PolicyError::Shape {
+            return Err(crate::onnx::OnnxError::Shape {
                 file: policy.path.clone(),
                 tensor: policy.inputs[1].name.clone(),
                 message: "a locomotion policy takes one input, actor_obs".into(),
-            });
+            }
+            .into());
         }
         let mut core = PolicyCore::new("loco-policy", policy, model)?;
         core.scale = vec![LOCO_ACTION_SCALE; n];
@@ -324,11 +325,13 @@ impl TrackPolicyTracker {
         ] {
             policy.expect_tensor(true, name, &shape)?;
         }
-        let frames = policy.clip_frames.ok_or_else(|| PolicyError::Shape {
-            file: policy.path.clone(),
-            tensor: "joint_pos".into(),
-            message: "not gathered from a constant table: the clip length is unknown".into(),
-        })?;
+        let frames = policy
+            .clip_frames
+            .ok_or_else(|| crate::onnx::OnnxError::Shape {
+                file: policy.path.clone(),
+                tensor: "joint_pos".into(),
+                message: "not gathered from a constant table: the clip length is unknown".into(),
+            })?;
         let torso_link = model
             .link_index("torso_link")
             .ok_or_else(|| PolicyError::Joints {

@@ -16,10 +16,11 @@ use super::data::Standardizer;
 use super::data::{
     context_rows, encode_oracle, history_ankles_and_contacts, OracleMode, ALIGNED, CONTEXT,
 };
+use super::guidance::{guide_rows, ArmChains};
 use super::onnx::OnnxVelocityField;
 use super::repr::{decode_body, encode_body, encode_ee, Anchor, BODY_DIM};
 use super::sampler::Sampler;
-use super::sampling::{integrate, SamplingSettings};
+use super::sampling::{integrate, Guide, SamplingSettings};
 use super::train::{history_mask, load, Checkpoint};
 use crate::generator::{
     EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, HISTORY, LOOK_AHEAD,
@@ -52,6 +53,8 @@ pub struct WbumiGenerator {
     sampling: SamplingSettings,
     robot: RobotModel,
     ankles: [usize; 2],
+    /// The arms EE guidance moves (none on a robot without two 7-dof arms: no guidance).
+    arms: Option<ArmChains>,
     /// Whether the look-ahead context is given (false: the no-look-ahead variant, the
     /// look-ahead tokens set to their mean as in look-ahead dropout during training).
     pub look_ahead: bool,
@@ -96,6 +99,7 @@ impl WbumiGenerator {
             sampling,
             robot: robot.clone(),
             ankles: [link(g1_frames::LEFT_ANKLE)?, link(g1_frames::RIGHT_ANKLE)?],
+            arms: ArmChains::g1(robot),
             look_ahead,
             name: if look_ahead {
                 "wbumi".into()
@@ -190,14 +194,37 @@ impl WbumiGenerator {
         let mask = history_mask(1, &dev)
             .and_then(|m| Ok(m.get(0)?))
             .map_err(|e| GeneratorError::Input(e.to_string()))?;
+        // EE guidance toward the targets of the F frames (their world hand poses)
+        let targets: Vec<[Isometry3<f64>; 2]> = hands[HISTORY..HISTORY + nf].to_vec();
+        let last_q = &history[HISTORY - 1].q;
+        let mut guide_fn = |x_hat: Tensor, _k: usize| -> candle_core::Result<Tensor> {
+            let mut rows = st.unbody(&x_hat.flatten_all()?.to_vec1::<f32>()?);
+            if let Some(arms) = &self.arms {
+                guide_rows(
+                    &self.robot,
+                    arms,
+                    &mut rows,
+                    &anchor,
+                    &targets,
+                    last_q,
+                    self.sampling.ee_guidance,
+                );
+            }
+            Tensor::from_vec(st.body(&rows), (nf, BODY_DIM), &Device::Cpu)
+        };
+        let guide: Option<Guide<'_>> = (self.sampling.ee_guidance > 0.0).then_some(&mut guide_fn);
         let z_f = match &self.field {
             Field::Native(sampler) => {
                 // the cross-attention keys and values and the condition's input projection
                 // are the same for all Euler steps of the primitive
                 let prep = sampler.prepare(&ee_t, &mask, &ctx_t).map_err(Self::err)?;
-                integrate(&self.sampling, &hist_t, z_f, &mut |z, k| {
-                    sampler.velocity(&prep, z, k)
-                })
+                integrate(
+                    &self.sampling,
+                    &hist_t,
+                    z_f,
+                    &mut |z, k| sampler.velocity(&prep, z, k),
+                    guide,
+                )
             }
             Field::Onnx(f) => {
                 let flat = |t: &Tensor| t.flatten_all().and_then(|t| t.to_vec1::<f32>());
@@ -208,7 +235,7 @@ impl WbumiGenerator {
                 );
                 let steps = self.sampling.euler_steps;
                 let mut failure = None;
-                let r = integrate(&self.sampling, &hist_t, z_f, &mut |z, k| {
+                let mut velocity = |z: &Tensor, k: usize| {
                     let tau = k as f32 / steps as f32;
                     match f.velocity(&flat(z)?, &cond, &m, &c, tau) {
                         Ok(v) => Tensor::from_vec(v, (ALIGNED, BODY_DIM), &Device::Cpu),
@@ -218,7 +245,8 @@ impl WbumiGenerator {
                             Err(candle_core::Error::Msg(message))
                         }
                     }
-                });
+                };
+                let r = integrate(&self.sampling, &hist_t, z_f, &mut velocity, guide);
                 if let Some(e) = failure {
                     return Err(GeneratorError::Input(format!("WB-UMI velocity field: {e}")));
                 }

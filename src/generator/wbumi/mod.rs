@@ -5,6 +5,7 @@
 
 pub mod data;
 pub mod fk;
+pub mod guidance;
 pub mod infer;
 mod loss;
 pub mod model;
