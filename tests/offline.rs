@@ -5,46 +5,16 @@
 
 use wbumi::bench::offline::{evaluate, report_markdown, Protocol};
 use wbumi::generator::synth::{SynthOptions, Synthesizer};
-use wbumi::generator::wbumi::data::{clip_kinematics, ClipKinematics, OracleMode};
+use wbumi::generator::wbumi::data::{ClipKinematics, OracleMode};
 use wbumi::generator::wbumi::{default_checkpoint_dir, WbumiGenerator};
 use wbumi::generator::{FPS, PRIMITIVE};
 use wbumi::motion::npz;
 use wbumi::robot::load_g1;
 
+mod common;
+
 fn clips(frames: usize) -> Vec<ClipKinematics> {
-    let (model, table) = load_g1().unwrap();
-    let dir = std::env::temp_dir().join(format!("wbumi-offline-{}-{frames}", std::process::id()));
-    let report = Synthesizer::new(&model, &table)
-        .unwrap()
-        .run(
-            &SynthOptions {
-                hours: 0.01,
-                seed: 3,
-            },
-            &dir,
-            |_| {},
-        )
-        .unwrap();
-    let mut out = Vec::new();
-    for f in &report.files {
-        let mut m = npz::read(f).unwrap();
-        if m.len() < frames {
-            continue;
-        }
-        m.root_pos.truncate(frames);
-        m.root_quat.truncate(frames);
-        m.joint_pos.truncate(frames);
-        out.extend(clip_kinematics(&model, &m));
-        if out.len() == 2 {
-            break;
-        }
-    }
-    assert_eq!(
-        out.len(),
-        2,
-        "the synthesizer gave fewer than 2 clips of {frames} frames"
-    );
-    out
+    common::synth_clips(frames, 3, 2)
 }
 
 #[test]

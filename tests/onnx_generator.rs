@@ -13,8 +13,7 @@ use std::process::Command;
 use candle_core::{Device, Tensor};
 
 mod common;
-use wbumi::generator::synth::{SynthOptions, Synthesizer};
-use wbumi::generator::wbumi::data::{clip_kinematics, ClipKinematics, OracleMode};
+use wbumi::generator::wbumi::data::OracleMode;
 use wbumi::generator::wbumi::onnx::OnnxVelocityField;
 use wbumi::generator::wbumi::{default_checkpoint_dir, train, WbumiGenerator};
 use wbumi::generator::{EeFrame, HISTORY, LOOK_AHEAD, PRIMITIVE};
@@ -160,38 +159,6 @@ fn the_exported_field_equals_candle_at_every_euler_step() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-fn clips(frames: usize) -> Vec<ClipKinematics> {
-    let (model, table) = load_g1().unwrap();
-    let dir = temp("clips");
-    let report = Synthesizer::new(&model, &table)
-        .unwrap()
-        .run(
-            &SynthOptions {
-                hours: 0.01,
-                seed: 4,
-            },
-            &dir,
-            |_| {},
-        )
-        .unwrap();
-    let mut out = Vec::new();
-    for f in &report.files {
-        let mut m = wbumi::motion::npz::read(f).unwrap();
-        if m.len() < frames {
-            continue;
-        }
-        m.root_pos.truncate(frames);
-        m.root_quat.truncate(frames);
-        m.joint_pos.truncate(frames);
-        out.extend(clip_kinematics(&model, &m));
-        if out.len() == 3 {
-            break;
-        }
-    }
-    assert!(out.len() >= 2);
-    out
-}
-
 #[test]
 fn the_offline_table_of_the_onnx_file_equals_the_native_one() {
     if !can_export() {
@@ -202,7 +169,7 @@ fn the_offline_table_of_the_onnx_file_equals_the_native_one() {
     let file = dir.join("small.onnx");
     export(&default_checkpoint_dir(), &file);
     let (model, _) = load_g1().unwrap();
-    let kin = clips(150);
+    let kin = common::synth_clips(150, 4, 2);
     let table = |path: &Path| {
         let mut rows = Vec::new();
         for (cond, la, mode) in [

@@ -63,3 +63,44 @@ pub fn short_scenarios(dir: &std::path::Path) -> Vec<String> {
         })
         .collect()
 }
+
+/// `count` synthesized clips (seed `seed`) of at least `frames` frames, cut to `frames`, as
+/// the offline evaluation takes them; panics if the synthesizer gives fewer.
+#[allow(dead_code)]
+pub fn synth_clips(
+    frames: usize,
+    seed: u64,
+    count: usize,
+) -> Vec<wbumi::generator::wbumi::data::ClipKinematics> {
+    use wbumi::generator::synth::{SynthOptions, Synthesizer};
+    let (model, table) = wbumi::robot::load_g1().unwrap();
+    let dir = std::env::temp_dir().join(format!(
+        "wbumi-synth-clips-{}-{frames}-{seed}",
+        std::process::id()
+    ));
+    let report = Synthesizer::new(&model, &table)
+        .unwrap()
+        .run(&SynthOptions { hours: 0.01, seed }, &dir, |_| {})
+        .unwrap();
+    let mut out = Vec::new();
+    for f in &report.files {
+        let mut m = wbumi::motion::npz::read(f).unwrap();
+        if m.len() < frames {
+            continue;
+        }
+        m.root_pos.truncate(frames);
+        m.root_quat.truncate(frames);
+        m.joint_pos.truncate(frames);
+        out.extend(wbumi::generator::wbumi::data::clip_kinematics(&model, &m));
+        if out.len() == count {
+            break;
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(
+        out.len(),
+        count,
+        "the synthesizer gave fewer than {count} clips of {frames} frames"
+    );
+    out
+}
