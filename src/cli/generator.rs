@@ -308,9 +308,12 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
             None
         }
     };
+    // the checkpoint's sampling settings, from the first generator loaded
+    let mut sampling = None;
     for &p in &protocol {
         for (cond, la, mode) in offline::CONDITIONS {
             let g = WbumiGenerator::load(&dir, &model, la)?;
+            sampling.get_or_insert(g.sampling());
             if mode != OracleMode::None && !g.has_oracle_inputs() {
                 eprintln!("  {cond}: the checkpoint has no oracle inputs; left out");
                 continue;
@@ -338,7 +341,10 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
     }
     let reference = offline::reference_foot_velocity(&model, &kin, wbumi::generator::FPS);
     let reference_jitter = offline::reference_hand_jitter(&model, &kin);
-    let g_sampling = WbumiGenerator::load(&dir, &model, true)?.sampling();
+    let g_sampling = match sampling {
+        Some(s) => s,
+        None => WbumiGenerator::load(&dir, &model, true)?.sampling(),
+    };
     let checkpoint = wbumi::bench::provenance::relative_path(&dir);
     let doc = serde_json::json!({"split": split, "categories": held, "clips": kin.len(), "max_seconds": max_seconds, "checkpoint": checkpoint, "checkpoint_sha256": wbumi::bench::provenance::file_sha256(&if is_onnx { dir.clone() } else { dir.join("model.safetensors") }), "rows": rows, "reference_foot_vel_m_s": reference, "reference_hand_jitter_mm": reference_jitter, "sampling": g_sampling});
     let table = offline::report_markdown(&rows, reference, reference_jitter);
