@@ -110,8 +110,11 @@ fn replay_runs_a_scenario_clip_and_fails_cleanly_without_one() {
     assert!(r.success, "{r:?}");
     let m = r.metrics.unwrap();
     assert!(m.mpjpe_cm.unwrap() < 3.0, "{m:?}");
-    // the EE script is the clip's own hands, so replaying it tracks them closely
+    // the EE script is the clip's own hands, so replaying it tracks them closely, and the
+    // reference (the clip) puts its hands nearer the targets than the tracker does
     assert!(m.ee_pos_cm < 3.0, "{m:?}");
+    let own = m.reference_ee_pos_cm.unwrap();
+    assert!(own < 0.5 * m.ee_pos_cm, "{m:?}");
     let without = wbumi::scenario::find_scenario("drawer_close").unwrap();
     let r = wbumi::deploy::run_rollout(&setup(&without), None);
     assert!(
@@ -534,5 +537,14 @@ fn a_suite_declares_a_variant_with_its_own_checkpoint() {
         "variant[0].checkpoint",
     );
     refused("name = \"x\"\nbase = \"nope\"", "variant[0].base");
+    // the root in the feedback needs a generator fed the measured state
+    refused(
+        "name = \"x\"\nbase = \"ik\"\nfeedback_root = true",
+        "variant[0].feedback_root",
+    );
+    refused(
+        "name = \"x\"\nbase = \"wbumi\"\nfeedback = false\nfeedback_root = true",
+        "variant[0].feedback_root",
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -56,6 +56,11 @@ pub struct Variant {
     pub source: ReferenceSource,
     /// Measured-state feedback into the generator history (joints and base tilt).
     pub feedback: bool,
+    /// ... and the measured root position and yaw as well (with `feedback`): the paper's
+    /// mask keeps the reference's, which the trackers here do not follow (they hold the
+    /// soles where they are), so the reference's root drifts off the robot's and the hands
+    /// inherit the drift. See [`super::pipeline::feedback_frame`].
+    pub feedback_root: bool,
     /// Simulated generator latency (s); `None`: the measured wall time of each call (not
     /// deterministic).
     pub latency_s: Option<f64>,
@@ -109,6 +114,7 @@ impl Variant {
                 label: "IK (ref.)".into(),
                 source: ReferenceSource::Ik,
                 feedback: false,
+                feedback_root: false,
                 latency_s: Some(PAPER_GENERATOR_LATENCY_S),
                 blend_frames: 8,
                 checkpoint: None,
@@ -118,6 +124,7 @@ impl Variant {
                 label: "Direct EE (arm IK stand-in)".into(),
                 source: ReferenceSource::DirectEe,
                 feedback: false,
+                feedback_root: false,
                 latency_s: Some(0.0),
                 blend_frames: 1,
                 checkpoint: None,
@@ -134,6 +141,7 @@ impl Variant {
                     look_ahead: name != "wbumi-no-lookahead",
                 },
                 feedback: name != "wbumi-no-feedback",
+                feedback_root: name != "wbumi-no-feedback",
                 latency_s: Some(PAPER_GENERATOR_LATENCY_S),
                 blend_frames: 8,
                 checkpoint: None,
@@ -143,6 +151,7 @@ impl Variant {
                 label: "Replay (input motion)".into(),
                 source: ReferenceSource::Replay,
                 feedback: false,
+                feedback_root: false,
                 latency_s: Some(0.0),
                 blend_frames: 1,
                 checkpoint: None,

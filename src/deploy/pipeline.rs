@@ -14,8 +14,16 @@ use crate::interface::MeasuredState;
 use crate::robot::{Configuration, RobotModel};
 
 /// Mixes measured joints and base tilt into a reference history frame (eq.
-/// `eq:deployment-feedback`): joints and roll/pitch measured, root position and yaw reference.
-pub fn feedback_frame(reference: &Configuration, measured: &Configuration) -> Configuration {
+/// `eq:deployment-feedback`): joints and roll/pitch measured, root position and yaw reference
+/// (the paper's mask); with `root`, the root position and yaw measured too.
+pub fn feedback_frame(
+    reference: &Configuration,
+    measured: &Configuration,
+    root: bool,
+) -> Configuration {
+    if root {
+        return measured.clone();
+    }
     let yaw_ref = reference.base.rotation.euler_angles().2;
     let yaw_meas = measured.base.rotation.euler_angles().2;
     let tilt = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw_meas) * measured.base.rotation;
@@ -202,7 +210,7 @@ impl Replan<'_> {
                 let r = self.stream.frame(j).clone();
                 if variant.feedback {
                     let m = &self.measured_frames[j.max(0) as usize];
-                    feedback_frame(&r, m)
+                    feedback_frame(&r, m, variant.feedback_root)
                 } else {
                     r
                 }

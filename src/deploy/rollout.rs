@@ -74,6 +74,11 @@ pub struct RolloutMetrics {
     pub mpjpe_cm: Option<f64>,
     /// Joint rotation error against the method's own reference (deg); none likewise.
     pub joint_rot_deg: Option<f64>,
+    /// EE position error of the reference itself against the anchored targets, its hands
+    /// placed in the world by its own root (cm): what the method asked for, before the
+    /// tracker; none for methods without a whole-body reference.
+    #[serde(default)]
+    pub reference_ee_pos_cm: Option<f64>,
 }
 
 /// What one rollout gave.
@@ -203,6 +208,8 @@ struct Series {
     /// The robot's weight (N).
     weight_n: f64,
     mpjpe: Vec<f64>,
+    /// The reference's own hand positions (world).
+    ref_pos: [Vec<Vector3<f64>>; 2],
     ref_q: Vec<Vec<f64>>,
     exec_q: Vec<Vec<f64>>,
 }
@@ -233,12 +240,17 @@ impl Series {
         model: &RobotModel,
         measured: &MeasuredState,
         reference: &Reference,
+        hands: [usize; 2],
     ) {
         self.mpjpe.push(frame_mpjpe_root_relative_cm(
             model,
             &measured.config,
             &reference.config,
         ));
+        let fk = model.forward_kinematics(&reference.config);
+        for h in 0..2 {
+            self.ref_pos[h].push(fk.poses[hands[h]].translation.vector);
+        }
         self.ref_q.push(reference.config.q.clone());
         self.exec_q.push(measured.config.q.clone());
     }
@@ -271,6 +283,12 @@ impl Series {
             m.mpjpe_cm = Some(metrics::aggregate::mean_over_frames("mpjpe", &self.mpjpe)?);
             let jr = metrics::pose::joint_rotation_error_deg(&self.ref_q, &self.exec_q)?;
             m.joint_rot_deg = Some(metrics::aggregate::mean_over_frames("joint rot", &jr)?);
+            let mut reference = 0.0;
+            for h in 0..2 {
+                let p = metrics::ee::position_error_cm(&self.target_pos[h], &self.ref_pos[h])?;
+                reference += 0.5 * metrics::aggregate::mean_over_frames("reference ee pos", &p)?;
+            }
+            m.reference_ee_pos_cm = Some(reference);
         }
         Ok(m)
     }
@@ -550,7 +568,7 @@ fn rollout_inner(
         let ankle = [sim.link_pose(ankles[0]), sim.link_pose(ankles[1])];
         series.push(&[targets.left, targets.right], &exec, &ankle, &truth);
         if direct.is_none() {
-            series.push_whole_body(model, &truth, &reference);
+            series.push_whole_body(model, &truth, &reference, hands);
         }
         if let Some(obs) = observer.as_mut() {
             obs(&RolloutTick {
@@ -845,7 +863,9 @@ mod tests {
             ),
             q: vec![0.3; 3],
         };
-        let f = feedback_frame(&reference, &measured);
+        // with the root: the measured frame whole
+        assert_eq!(feedback_frame(&reference, &measured, true), measured);
+        let f = feedback_frame(&reference, &measured, false);
         assert_eq!(f.q, measured.q);
         assert_eq!(f.base.translation, reference.base.translation);
         let (r, p, y) = f.base.rotation.euler_angles();

@@ -141,6 +141,10 @@ pub struct VariantSpec {
     /// Measured-state feedback into the generator history.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feedback: Option<bool>,
+    /// The measured root position and yaw in that feedback too (`false`: the paper's mask,
+    /// joints and base tilt only); learned bases with feedback only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feedback_root: Option<bool>,
     /// Whether the generator sees the EE look-ahead (learned bases only).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub look_ahead: Option<bool>,
@@ -205,6 +209,16 @@ impl VariantSpec {
         }
         if let Some(feedback) = self.feedback {
             v.feedback = feedback;
+            v.feedback_root &= feedback;
+        }
+        if let Some(root) = self.feedback_root {
+            if root && !(learned && v.feedback) {
+                return Err((
+                    "feedback_root",
+                    format!("\"{}\" feeds no measured state back", self.name),
+                ));
+            }
+            v.feedback_root = root;
         }
         if let Some(latency) = self.latency_s {
             if !(0.0..=1.0).contains(&latency) {
@@ -503,5 +517,31 @@ mod tests {
         assert_ne!(a, rollout_seed(0, "drawer_close", 0));
         assert_ne!(a, rollout_seed(1, "shelf_pnp", 0));
         assert_eq!(a, rollout_seed(0, "shelf_pnp", 0));
+    }
+
+    #[test]
+    fn the_root_is_fed_back_by_default_and_the_papers_mask_can_be_declared() {
+        let named = |n: &str| Variant::named(n).unwrap();
+        assert!(named("wbumi").feedback_root && named("wbumi-no-lookahead").feedback_root);
+        assert!(!named("wbumi-no-feedback").feedback_root && !named("ik").feedback_root);
+        let declared = |feedback, feedback_root| {
+            VariantSpec {
+                name: "x".into(),
+                base: "wbumi".into(),
+                label: None,
+                checkpoint: None,
+                feedback,
+                feedback_root,
+                look_ahead: None,
+                latency_s: None,
+                blend_frames: None,
+            }
+            .resolve()
+            .unwrap()
+        };
+        let paper = declared(None, Some(false));
+        assert!(paper.feedback && !paper.feedback_root);
+        let off = declared(Some(false), None);
+        assert!(!off.feedback && !off.feedback_root);
     }
 }

@@ -13,7 +13,7 @@ use crate::metrics::aggregate::{SuccessRate, Summary};
 use crate::trackers::TrackerKind;
 
 /// The metrics of the report, in table order: (key, row label).
-pub const METRICS: [(&str, &str); 7] = [
+pub const METRICS: [(&str, &str); 8] = [
     ("ee_pos_cm", "EE pos. (cm)"),
     ("ee_vel_cm_s", "EE vel. (cm/s)"),
     ("ee_orient_deg", "EE orient. (deg)"),
@@ -21,6 +21,7 @@ pub const METRICS: [(&str, &str); 7] = [
     ("foot_slip_inferred_cm_s", "Foot slip, paper's rule (cm/s)"),
     ("mpjpe_cm", "Root-rel. MPJPE (cm)"),
     ("joint_rot_deg", "Joint rot. err. (deg)"),
+    ("reference_ee_pos_cm", "Reference's EE pos. (cm)"),
 ];
 
 /// The window after a tracker switch within which a fall is counted against the switch (s).
@@ -114,6 +115,7 @@ fn metric_value(r: &RolloutResult, key: &str) -> Option<f64> {
         "foot_slip_inferred_cm_s" => m.foot_slip_inferred_cm_s,
         "mpjpe_cm" => m.mpjpe_cm,
         "joint_rot_deg" => m.joint_rot_deg,
+        "reference_ee_pos_cm" => m.reference_ee_pos_cm,
         _ => None,
     }
     .filter(|v| v.is_finite())
