@@ -17,6 +17,24 @@ fn clips(frames: usize) -> Vec<ClipKinematics> {
     common::synth_clips(frames, 3, 2)
 }
 
+/// The full condition's row under the long rollout, without an FID.
+fn full_long_rollout(
+    model: &wbumi::robot::RobotModel,
+    g: &WbumiGenerator,
+    kin: &[ClipKinematics],
+) -> Result<wbumi::bench::offline::OfflineRow, wbumi::bench::offline::OfflineError> {
+    evaluate(
+        model,
+        g,
+        kin,
+        "full",
+        OracleMode::None,
+        Protocol::Long,
+        None,
+        FPS,
+    )
+}
+
 #[test]
 fn both_protocols_give_labelled_rows_with_an_fid_interval() {
     let (model, _) = load_g1().unwrap();
@@ -81,17 +99,7 @@ fn clips_too_short_for_a_segment_are_an_error_not_zeros() {
         e.contains("`full`") && e.contains("Paper") && e.contains("2 of 2 left out"),
         "{e}"
     );
-    let long = evaluate(
-        &model,
-        &g,
-        &kin,
-        "full",
-        OracleMode::None,
-        Protocol::Long,
-        None,
-        FPS,
-    )
-    .unwrap();
+    let long = full_long_rollout(&model, &g, &kin).unwrap();
     assert_eq!((long.segments, long.failed, long.fid), (2, 0, None));
 }
 
@@ -223,17 +231,7 @@ fn ee_guidance_and_smoothing_each_do_what_they_say() {
         )
         .unwrap();
         let g = WbumiGenerator::load(&dir, &model, true).unwrap();
-        let r = evaluate(
-            &model,
-            &g,
-            &kin,
-            "full",
-            OracleMode::None,
-            Protocol::Long,
-            None,
-            FPS,
-        )
-        .unwrap();
+        let r = full_long_rollout(&model, &g, &kin).unwrap();
         std::fs::remove_dir_all(&dir).ok();
         r
     };
