@@ -16,16 +16,17 @@ use super::data::Standardizer;
 use super::data::{
     context_rows, encode_oracle, history_ankles_and_contacts, OracleMode, ALIGNED, CONTEXT,
 };
-use super::guidance::{guide_rows, ArmChains};
+use super::guidance::{guide_rows, guide_rows_whole_body, ArmChains};
 use super::onnx::OnnxVelocityField;
 use super::repr::{decode_body, encode_body, encode_ee, Anchor, BODY_DIM};
 use super::sampler::Sampler;
-use super::sampling::{integrate, Guide, SamplingSettings};
+use super::sampling::{integrate, smoothing_matrix, GuidanceBody, Guide, SamplingSettings};
 use super::train::{history_mask, load, Checkpoint};
 use crate::generator::{
     EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, HISTORY, LOOK_AHEAD,
     PRIMITIVE, PRIMITIVES_PER_REPLAN,
 };
+use crate::ik::{IkSolver, IkWeights};
 use crate::robot::{g1_frames, Configuration, RobotModel};
 
 pub use super::sampling::ODE_STEPS;
@@ -195,20 +196,45 @@ impl WbumiGenerator {
             .and_then(|m| Ok(m.get(0)?))
             .map_err(|e| GeneratorError::Input(e.to_string()))?;
         // EE guidance toward the targets of the F frames (their world hand poses)
-        let targets: Vec<[Isometry3<f64>; 2]> = hands[HISTORY..HISTORY + nf].to_vec();
+        let targets = guidance_targets(
+            &hands[..HISTORY + nf],
+            self.sampling.guidance_smoothing_frames,
+        );
         let last_q = &history[HISTORY - 1].q;
+        let body = self.sampling.guidance_body;
+        let mut solver = match (body, self.sampling.ee_guidance > 0.0) {
+            (GuidanceBody::WholeBody, true) => Some(
+                IkSolver::new(&self.robot, last_q.clone(), IkWeights::default())
+                    .map_err(|e| GeneratorError::Input(format!("whole-body guidance: {e}")))?,
+            ),
+            _ => None,
+        };
         let mut guide_fn = |x_hat: Tensor, _k: usize| -> candle_core::Result<Tensor> {
             let mut rows = st.unbody(&x_hat.flatten_all()?.to_vec1::<f32>()?);
-            if let Some(arms) = &self.arms {
-                guide_rows(
-                    &self.robot,
-                    arms,
-                    &mut rows,
-                    &anchor,
-                    &targets,
-                    last_q,
-                    self.sampling.ee_guidance,
-                );
+            for _ in 0..self.sampling.guidance_iterations {
+                let gain = self.sampling.ee_guidance;
+                match (&mut solver, &self.arms) {
+                    (Some(solver), _) => guide_rows_whole_body(
+                        &self.robot,
+                        solver,
+                        &mut rows,
+                        &anchor,
+                        &targets,
+                        &history[HISTORY - 1],
+                        gain,
+                    )
+                    .map_err(|e| candle_core::Error::Msg(format!("whole-body guidance: {e}")))?,
+                    (None, Some(arms)) => guide_rows(
+                        &self.robot,
+                        arms,
+                        &mut rows,
+                        &anchor,
+                        &targets,
+                        last_q,
+                        gain,
+                    ),
+                    (None, None) => break,
+                }
             }
             Tensor::from_vec(st.body(&rows), (nf, BODY_DIM), &Device::Cpu)
         };
@@ -306,11 +332,65 @@ impl Generator for WbumiGenerator {
     }
 }
 
+/// The hand targets EE guidance pulls the F future frames toward: the aligned EE condition
+/// (`aligned`, H history and F future frames), its positions smoothed by the local-linear
+/// Gaussian fit of the clean estimate over the window (σ = `sigma` frames; 0: as given), so
+/// that frame-to-frame noise in the targets does not reach the hands. Orientations as given.
+fn guidance_targets(aligned: &[[Isometry3<f64>; 2]], sigma: f64) -> Vec<[Isometry3<f64>; 2]> {
+    let future = aligned[HISTORY..].to_vec();
+    if sigma <= 0.0 {
+        return future;
+    }
+    let n = aligned.len();
+    let m = smoothing_matrix(n, sigma);
+    future
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            [0, 1].map(|h| {
+                let p: nalgebra::Vector3<f64> = (0..n)
+                    .map(|j| m[i * n + j] * aligned[j][h].translation.vector)
+                    .sum();
+                Isometry3::from_parts(p.into(), t[h].rotation)
+            })
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::generator::wbumi::model::DitConfig;
     use crate::robot::{load_g1, standing::standing_configuration};
+
+    #[test]
+    fn guidance_targets_are_the_future_frames_with_their_noise_smoothed_away() {
+        let n = HISTORY + 32;
+        // a straight reach with a 4 mm frame-to-frame alternation on top
+        let aligned: Vec<[Isometry3<f64>; 2]> = (0..n)
+            .map(|i| {
+                let wobble = if i % 2 == 0 { 0.004 } else { -0.004 };
+                let p = |y: f64| Isometry3::translation(0.3 + 0.01 * i as f64, y, 0.8 + wobble);
+                [p(0.2), p(-0.2)]
+            })
+            .collect();
+        let raw = guidance_targets(&aligned, 0.0);
+        assert_eq!(raw.len(), 32);
+        assert_eq!(raw[0][1], aligned[HISTORY][1]);
+        let smooth = guidance_targets(&aligned, 1.0);
+        for (i, t) in smooth.iter().enumerate().skip(2).take(26) {
+            let p = t[1].translation.vector;
+            assert!(
+                (p.x - (0.3 + 0.01 * (HISTORY + i) as f64)).abs() < 1e-9,
+                "the trend is kept"
+            );
+            assert!(
+                (p.z - 0.8).abs() < 0.001,
+                "frame {i}: the alternation stays ({} m)",
+                p.z
+            );
+        }
+    }
 
     #[test]
     fn generates_two_seeded_primitives_of_f_frames() {

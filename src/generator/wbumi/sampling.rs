@@ -18,6 +18,19 @@ use crate::generator::HISTORY;
 /// Euler steps per primitive (paper: 8).
 pub const ODE_STEPS: usize = 8;
 
+/// What an EE guidance step moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GuidanceBody {
+    /// Each arm alone (7 joints per hand): the root, legs and waist stay the network's.
+    #[default]
+    Arms,
+    /// The whole body, one whole-body IK iteration per frame ([`crate::ik`]) that holds the
+    /// soles in contact where the estimate puts them, its centre of mass and pelvis
+    /// orientation (soft): the crouch and lean a low reach needs.
+    WholeBody,
+}
+
 /// The sampling settings a checkpoint carries (`config.json` field `sampling`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -33,6 +46,20 @@ pub struct SamplingSettings {
     /// ([`super::guidance`]); 0: none (the network alone).
     #[serde(default)]
     pub ee_guidance: f64,
+    /// What the guidance step moves ([`GuidanceBody`]).
+    #[serde(default)]
+    pub guidance_body: GuidanceBody,
+    /// Standard deviation (frames) of the local-linear Gaussian fit of the guidance's target
+    /// positions over the window; 0: the targets as given.
+    #[serde(default)]
+    pub guidance_smoothing_frames: f64,
+    /// Guidance steps per Euler step (1: one).
+    #[serde(default = "one")]
+    pub guidance_iterations: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 fn default_steps() -> usize {
@@ -45,6 +72,9 @@ impl Default for SamplingSettings {
             euler_steps: ODE_STEPS,
             smoothing_frames: 0.0,
             ee_guidance: 0.0,
+            guidance_body: GuidanceBody::Arms,
+            guidance_smoothing_frames: 0.0,
+            guidance_iterations: 1,
         }
     }
 }
@@ -68,6 +98,20 @@ impl SamplingSettings {
             return Err((
                 "ee_guidance",
                 format!("must be in 0..=1, got {}", self.ee_guidance),
+            ));
+        }
+        if !(self.guidance_smoothing_frames.is_finite()
+            && (0.0..=8.0).contains(&self.guidance_smoothing_frames))
+        {
+            return Err((
+                "guidance_smoothing_frames",
+                format!("must be in 0..=8, got {}", self.guidance_smoothing_frames),
+            ));
+        }
+        if !(1..=16).contains(&self.guidance_iterations) {
+            return Err((
+                "guidance_iterations",
+                format!("must be in 1..=16, got {}", self.guidance_iterations),
             ));
         }
         Ok(())
