@@ -19,7 +19,7 @@ metadata):
   metadata_props: wbumi.interface = "wbumi-velocity-field/1"; wbumi.body_dim, wbumi.cond_dim,
   wbumi.history, wbumi.future, wbumi.context_tokens, wbumi.fps (integers as text);
   wbumi.oracle ("true"/"false"); wbumi.standardizer (JSON: body_mean, body_std, ee_mean,
-  ee_std, oracle_mean, oracle_std); wbumi.sampling (JSON: euler_steps, smoothing_frames);
+  ee_std, oracle_mean, oracle_std); wbumi.sampling (JSON: the checkpoint's `sampling` block);
   wbumi.source (where the weights came from).
 
 A PyTorch model exports the same interface with torch.onnx.export and these names, shapes and

@@ -350,13 +350,19 @@ pub fn offline(args: OfflineArgs) -> Result<()> {
     let table = offline::report_markdown(&rows, reference, reference_jitter);
     if let Some(o) = &out {
         let md = format!(
-            "# wbumi offline: split `{split}` (categories {held:?})\n\nConditioned on each clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{checkpoint}` ({} sha256 `{}`), sampled with {} Euler steps, the clean estimate smoothed over σ = {} frames and EE guidance of gain {} on the arms (`sampling` in its `config.json`; guidance 0 is the network alone). Two protocols, labelled per row: the paper's (at every primitive boundary, two primitives from the clip's own H = 8 frames of history; each window a segment) and a long rollout (one autoregressive rollout per clip from its first H frames, each primitive's history the previous generation). EE, joint and foot figures as the paper's Table `tab:offline` (foot velocity: horizontal ankle speed in the generated motion's inferred contact, the paper's rule: ankle below 8 cm and slower than 0.1 m/s in 3-D), averaged over segments; FID of the generated segments against the clip's own frames there under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
+            "# wbumi offline: split `{split}` (categories {held:?})\n\nConditioned on each clip's own hands; {} clips, up to {max_seconds} s each; checkpoint `{checkpoint}` ({} sha256 `{}`), sampled with {} Euler steps, the clean estimate smoothed over σ = {} frames and EE guidance of gain {} on the {} ({} per Euler step, toward targets smoothed over σ = {} frames; `sampling` in its `config.json`; guidance 0 is the network alone). Two protocols, labelled per row: the paper's (at every primitive boundary, two primitives from the clip's own H = 8 frames of history; each window a segment) and a long rollout (one autoregressive rollout per clip from its first H frames, each primitive's history the previous generation). EE, joint and foot figures as the paper's Table `tab:offline` (foot velocity: horizontal ankle speed in the generated motion's inferred contact, the paper's rule: ankle below 8 cm and slower than 0.1 m/s in 3-D), averaged over segments; FID of the generated segments against the clip's own frames there under the frozen encoder `models/fid` (trained on real motion of the training split only).\n\n{table}",
             kin.len(),
             if is_onnx { "file" } else { "model.safetensors" },
             doc["checkpoint_sha256"].as_str().unwrap_or(""),
             g_sampling.euler_steps,
             g_sampling.smoothing_frames,
-            g_sampling.ee_guidance
+            g_sampling.ee_guidance,
+            match g_sampling.guidance_body {
+                wbumi::generator::wbumi::sampling::GuidanceBody::Arms => "arms",
+                wbumi::generator::wbumi::sampling::GuidanceBody::WholeBody => "whole body",
+            },
+            g_sampling.guidance_iterations,
+            g_sampling.guidance_smoothing_frames,
         );
         wbumi::motion::write_atomic(&o.join("REPORT.md"), md.as_bytes())?;
         wbumi::motion::write_atomic(

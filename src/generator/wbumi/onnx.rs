@@ -18,7 +18,7 @@
 //! `metadata_props`: `wbumi.interface`, `wbumi.body_dim`, `wbumi.cond_dim`, `wbumi.history`,
 //! `wbumi.future`, `wbumi.context_tokens`, `wbumi.fps`, `wbumi.oracle` (`true` / `false`),
 //! `wbumi.standardizer` (JSON, as a checkpoint's `config.json` field `standardizer`),
-//! `wbumi.sampling` (JSON: `euler_steps`, `smoothing_frames`); `wbumi.source` is optional.
+//! `wbumi.sampling` (JSON: the [`SamplingSettings`]); `wbumi.source` is optional.
 //! `models/generator/export_onnx.py` writes the shipped checkpoint in this form.
 
 use std::path::{Path, PathBuf};
