@@ -26,7 +26,7 @@ use crate::generator::{
     EeFrame, Generator, GeneratorError, GeneratorInput, GeneratorOutput, HISTORY, LOOK_AHEAD,
     PRIMITIVE, PRIMITIVES_PER_REPLAN,
 };
-use crate::ik::{IkSolver, IkWeights};
+use crate::ik::{IkError, IkSolver, IkWeights};
 use crate::robot::{g1_frames, Configuration, RobotModel};
 
 pub use super::sampling::ODE_STEPS;
@@ -200,42 +200,27 @@ impl WbumiGenerator {
             &hands[..HISTORY + nf],
             self.sampling.guidance_smoothing_frames,
         );
-        let last_q = &history[HISTORY - 1].q;
-        let body = self.sampling.guidance_body;
-        let mut solver = match (body, self.sampling.ee_guidance > 0.0) {
+        let mut solver = match (self.sampling.guidance_body, self.sampling.ee_guidance > 0.0) {
             (GuidanceBody::WholeBody, true) => Some(
-                IkSolver::new(&self.robot, last_q.clone(), IkWeights::default())
-                    .map_err(|e| GeneratorError::Input(format!("whole-body guidance: {e}")))?,
+                IkSolver::new(
+                    &self.robot,
+                    history[HISTORY - 1].q.clone(),
+                    IkWeights::default(),
+                )
+                .map_err(|e| GeneratorError::Input(format!("whole-body guidance: {e}")))?,
             ),
             _ => None,
         };
         let mut guide_fn = |x_hat: Tensor, _k: usize| -> candle_core::Result<Tensor> {
             let mut rows = st.unbody(&x_hat.flatten_all()?.to_vec1::<f32>()?);
-            for _ in 0..self.sampling.guidance_iterations {
-                let gain = self.sampling.ee_guidance;
-                match (&mut solver, &self.arms) {
-                    (Some(solver), _) => guide_rows_whole_body(
-                        &self.robot,
-                        solver,
-                        &mut rows,
-                        &anchor,
-                        &targets,
-                        &history[HISTORY - 1],
-                        gain,
-                    )
-                    .map_err(|e| candle_core::Error::Msg(format!("whole-body guidance: {e}")))?,
-                    (None, Some(arms)) => guide_rows(
-                        &self.robot,
-                        arms,
-                        &mut rows,
-                        &anchor,
-                        &targets,
-                        last_q,
-                        gain,
-                    ),
-                    (None, None) => break,
-                }
-            }
+            self.guide(
+                solver.as_mut(),
+                &mut rows,
+                &anchor,
+                &targets,
+                &history[HISTORY - 1],
+            )
+            .map_err(|e| candle_core::Error::Msg(format!("whole-body guidance: {e}")))?;
             Tensor::from_vec(st.body(&rows), (nf, BODY_DIM), &Device::Cpu)
         };
         let guide: Option<Guide<'_>> = (self.sampling.ee_guidance > 0.0).then_some(&mut guide_fn);
@@ -295,6 +280,32 @@ impl WbumiGenerator {
             .into_iter()
             .map(|(c, _)| c)
             .collect())
+    }
+
+    /// One Euler step's EE guidance on raw body rows (`guidance_iterations` steps toward
+    /// `targets`): whole-body with `solver`, else of the arms; `last` is the history's last
+    /// frame.
+    fn guide(
+        &self,
+        mut solver: Option<&mut IkSolver>,
+        rows: &mut [[f64; BODY_DIM]],
+        anchor: &Anchor,
+        targets: &[[Isometry3<f64>; 2]],
+        last: &Configuration,
+    ) -> Result<(), IkError> {
+        let gain = self.sampling.ee_guidance;
+        for _ in 0..self.sampling.guidance_iterations {
+            match (solver.as_deref_mut(), &self.arms) {
+                (Some(solver), _) => {
+                    guide_rows_whole_body(&self.robot, solver, rows, anchor, targets, last, gain)?
+                }
+                (None, Some(arms)) => {
+                    guide_rows(&self.robot, arms, rows, anchor, targets, &last.q, gain)
+                }
+                (None, None) => break,
+            }
+        }
+        Ok(())
     }
 }
 
