@@ -4,8 +4,8 @@
 //! takes it from there: the 7 joints of each arm move (shoulder, elbow, wrist), the root,
 //! legs and waist stay the network's. With [`GuidanceBody::WholeBody`] the step is one
 //! whole-body IK iteration ([`crate::ik`]) instead: a reach below or beyond the arm's needs
-//! the crouch and lean the network may not give it. The targets are the frame-aligned EE condition
-//! the network is given; the look-ahead is not used.
+//! the crouch and lean the network may not give it. The targets are the frame-aligned EE
+//! condition the network is given (optionally smoothed); the look-ahead is not used.
 
 use nalgebra::{DMatrix, DVector, Isometry3, Translation3, Vector2, Vector3};
 
@@ -96,11 +96,12 @@ pub fn guide_rows(
 }
 
 /// One whole-body guidance step on raw body rows (the F future frames): per frame, one IK
-/// iteration from the decoded configuration toward the hand `targets`, holding the soles the
-/// estimate has in contact where it puts them, its horizontal centre of mass and (softly)
-/// its pelvis orientation and posture; the configuration moves `gain` of the way. The rows
-/// are re-encoded from the new configurations (increments from `last_history`), the contact
-/// features kept.
+/// iteration from the decoded configuration toward the hand `targets`. A sole in contact
+/// since the history's end is held where `last_history` has it (the robot's foot), a later
+/// contact where the estimate puts it; the centre of mass over the soles on both feet, else
+/// where the estimate has it; the pelvis orientation and posture softly at the estimate's.
+/// The configuration moves `gain` of the way; the rows are re-encoded from the new
+/// configurations (increments from `last_history`), the contact features kept.
 pub fn guide_rows_whole_body(
     model: &RobotModel,
     solver: &mut IkSolver,
@@ -123,18 +124,21 @@ pub fn guide_rows_whole_body(
             frames.push(cfg.clone());
             continue;
         };
-        let fk = model.forward_kinematics(cfg);
         for (s, p) in planted.iter_mut().enumerate() {
             if contact[s] <= 0.5 {
                 *p = None;
             }
         }
-        let sole = |s: usize| match (planted[s], contact[s] > 0.5) {
+        let both_down = contact[0] > 0.5 && contact[1] > 0.5;
+        // the estimate's own poses are needed only for a later contact or a free CoM (the
+        // IK iteration does its own forward kinematics)
+        let needs_fk = !both_down || (0..2).any(|s| planted[s].is_none() && contact[s] > 0.5);
+        let fk = needs_fk.then(|| model.forward_kinematics(cfg));
+        let sole = |s: usize| match (planted[s], &fk) {
             (Some(p), _) => SoleTarget::Stance(p),
-            (None, true) => SoleTarget::Stance(fk.poses[soles[s]]),
-            (None, false) => SoleTarget::Free,
+            (None, Some(fk)) if contact[s] > 0.5 => SoleTarget::Stance(fk.poses[soles[s]]),
+            _ => SoleTarget::Free,
         };
-        let com = model.center_of_mass(&fk);
         let goal = IkTargets {
             hands: [Some(target[0]), Some(target[1])],
             soles: [sole(0), sole(1)],
@@ -143,7 +147,10 @@ pub fn guide_rows_whole_body(
             pelvis_min_height: None,
             // on both feet, over their centre (where a stance tracker balances it); else
             // where the estimate has it
-            com_xy: (!(contact[0] > 0.5 && contact[1] > 0.5)).then(|| Vector2::new(com.x, com.y)),
+            com_xy: fk.as_ref().filter(|_| !both_down).map(|fk| {
+                let com = model.center_of_mass(fk);
+                Vector2::new(com.x, com.y)
+            }),
             posture: Some(cfg.q.clone()),
         };
         let (stepped, _) = solver.iterate(cfg, cfg, 1.0 / crate::generator::FPS, &goal)?;

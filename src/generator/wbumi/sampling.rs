@@ -26,8 +26,8 @@ pub enum GuidanceBody {
     #[default]
     Arms,
     /// The whole body, one whole-body IK iteration per frame ([`crate::ik`]) that holds the
-    /// soles in contact where the estimate puts them, its centre of mass and pelvis
-    /// orientation (soft): the crouch and lean a low reach needs.
+    /// planted soles, the centre of mass and (softly) the pelvis orientation
+    /// ([`super::guidance::guide_rows_whole_body`]): the crouch and lean a low reach needs.
     WholeBody,
 }
 
